@@ -166,6 +166,7 @@ class Invaders(Message, kw_only=True, frozen=True):
     seq: Seq
     stamp_s: Finite
     invaders: Annotated[list[Invader], Meta(max_length=MAX_INVADERS)] = []
+    t_s: Finite = 0.0  # simulated time the positions are for, s (the plant's clock)
 
 
 # --- monitoring --------------------------------------------------------------------------------------
@@ -193,6 +194,8 @@ class DeadlineReport(Message, kw_only=True, frozen=True):
     overruns: Count  # periods the plant itself started late
     latency_us: Latency = Latency()  # state published -> last effort received, over the last window
     window_cycles: Count = 0
+    cycles_missed: Count = 0  # periods in which at least one axis missed its deadline
+    latency_total_us: Latency = Latency()  # the same percentiles since the plant started (5 us bins)
 
 
 Status = Literal["starting", "ok", "holding", "safe_stop", "degraded", "stopping"]

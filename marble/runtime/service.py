@@ -1,0 +1,161 @@
+"""What every service shell shares: its bus, liveliness token, error boundary, health and clean stop.
+
+A service's ``main(config)`` does::
+
+    with ServiceShell(config.common, "axis0") as shell:
+        shell.bus.subscribe(...)
+        shell.run_until_stopped(health_period_s=0.5, status=lambda: ("ok", "", {}))
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from types import FrameType
+
+from marble.messages import keys
+from marble.messages import types as T
+from marble.messages.boundary import Boundary
+from marble.messages.codec import encode
+from marble.runtime.bus import Bus, Subscription
+from marble.runtime.config import BusConfig, add_bus_arguments, bus_config_from_args
+
+StatusFn = Callable[[], tuple[T.Status, str, dict[str, float]]]
+
+
+@dataclass(frozen=True, slots=True)
+class CommonConfig:
+    robot: str = keys.DEFAULT_ROBOT
+    bus: BusConfig = field(default_factory=BusConfig)
+    realtime_priority: int = 0  # SCHED_FIFO priority for real-time services (0: do not ask)
+
+
+def add_common_arguments(parser: argparse.ArgumentParser, *, realtime: bool = False) -> None:
+    parser.add_argument(
+        "--robot",
+        default=os.environ.get("MARBLE_ROBOT", keys.DEFAULT_ROBOT),
+        help=f"robot name: the <robot> in marble/<robot>/... keys (default: $MARBLE_ROBOT or {keys.DEFAULT_ROBOT})",
+    )
+    if realtime:
+        parser.add_argument(
+            "--rt-priority",
+            type=int,
+            default=int(os.environ.get("MARBLE_RT_PRIORITY", "0")),
+            help="ask for SCHED_FIFO at this priority (1-99; needs root or CAP_SYS_NICE; "
+            "falls back to normal scheduling) (default: $MARBLE_RT_PRIORITY or 0)",
+        )
+    add_bus_arguments(parser)
+
+
+def common_config_from_args(args: argparse.Namespace) -> CommonConfig:
+    return CommonConfig(
+        robot=args.robot, bus=bus_config_from_args(args), realtime_priority=int(getattr(args, "rt_priority", 0))
+    )
+
+
+def try_realtime(priority: int) -> str:
+    """Ask for SCHED_FIFO for this thread (and threads it creates later); say what happened."""
+    if priority <= 0:
+        return "normal scheduling"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(min(priority, 99)))
+        return f"SCHED_FIFO priority {priority}"
+    except (PermissionError, OSError, AttributeError) as exc:
+        return f"normal scheduling (SCHED_FIFO refused: {exc})"
+
+
+def open_bus(config: BusConfig) -> Bus:
+    from marble.runtime.zenoh_bus import open_bus as open_zenoh_bus
+
+    return open_zenoh_bus(config)
+
+
+class ServiceShell:
+    """Owns the bus of one service process and the things every service publishes."""
+
+    def __init__(self, common: CommonConfig, name: str, bus: Bus | None = None) -> None:
+        self.common = common
+        self.name = name
+        self.robot = common.robot
+        self.scheduling = try_realtime(common.realtime_priority)  # before the bus: its threads inherit it
+        self.bus = bus if bus is not None else open_bus(common.bus)
+        self._owns_bus = bus is None
+        error_pub = self.bus.publisher(keys.error(self.robot))
+        self.boundary = Boundary(name, error_pub.put)
+        self._health_pub = self.bus.publisher(keys.health(self.robot, name))
+        self._token: Subscription | None = None
+        self.stop = threading.Event()
+        self.cmd_seq = -1  # acknowledgements: the last accepted command / task, echoed in every health message
+        self.task_seq = -1
+
+    def announce(self, detail: str = "") -> None:
+        """Declare the liveliness token (after the service's subscriptions exist) and print readiness."""
+        self._token = self.bus.declare_token(keys.alive(self.robot, self.name))
+        ready(f"{self.name} ready ({self.scheduling}){' ' + detail if detail else ''}")
+
+    def __enter__(self) -> ServiceShell:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    def publish_health(self, status: T.Status, detail: str = "", figures: dict[str, float] | None = None) -> None:
+        msg = T.Health(
+            service=self.name,
+            stamp_s=time.time(),
+            status=status,
+            detail=detail[:1024],
+            cmd_seq=self.cmd_seq,
+            task_seq=self.task_seq,
+            rejected=self.boundary.rejected,
+            figures=dict(list((figures or {}).items())[:64]),
+        )
+        self._health_pub.put(encode(msg))
+
+    def run_until_stopped(self, status: StatusFn, health_period_s: float = 0.5) -> None:
+        """Publish health until SIGINT/SIGTERM (or ``self.stop``)."""
+        with handle_stop_signals(self.stop):
+            while not self.stop.is_set():
+                s, detail, figures = status()
+                self.publish_health(s, detail, figures)
+                self.stop.wait(health_period_s)
+        with contextlib.suppress(Exception):
+            self.publish_health("stopping", "stopped by signal")
+
+    def close(self) -> None:
+        if self._token is not None:
+            with contextlib.suppress(Exception):
+                self._token.close()
+        if self._owns_bus:
+            self.bus.close()
+
+
+@contextlib.contextmanager
+def handle_stop_signals(stop: threading.Event) -> Iterator[None]:
+    """SIGINT/SIGTERM set ``stop`` (only in the main thread; elsewhere this does nothing)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_signal(_signum: int, _frame: FrameType | None) -> None:
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+
+
+def ready(line: str) -> None:
+    """The readiness line a parent process (or a human) waits for."""
+    print(line, flush=True)
+    sys.stdout.flush()

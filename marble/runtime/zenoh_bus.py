@@ -1,0 +1,266 @@
+"""`Bus` over an eclipse-zenoh 1.10 session: the only module of marble that imports zenoh.
+
+Callbacks: zenoh hands each subscription's samples to a Python thread of its own (`handlers.Callback` with
+`indirect=True`, zenoh's default), so a slow callback delays only its own subscription, never the network
+thread. (Running them on the network thread, `indirect=False`, measured no faster: RTT p50 230 vs 233 us.)
+`Subscription.close()` undeclares, then waits (up to 1 s) for zenoh's drop notification, which comes after
+the samples already queued for that callback; they are skipped, not delivered. So when close() returns the
+callback is not running and will not run again.
+
+Samples: payload via `ZBytes.to_bytes()`; encoding is `str(zenoh.Encoding)`, which gives back exactly the
+string the publisher passed ("application/msgpack" is not a zenoh-predefined encoding: it travels as a
+custom string, which costs a few bytes per message). DELETE samples are ignored.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import logging
+import threading
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+import zenoh
+
+from marble.runtime.bus import (
+    MSGPACK,
+    BusClosedError,
+    LivelinessCallback,
+    Sample,
+    SampleCallback,
+)
+from marble.runtime.config import BusConfig
+
+log = logging.getLogger(__name__)
+
+_DROP_WAIT_S = 1.0
+_T = TypeVar("_T", bound="_Declared")
+
+
+def validate_key_expr(key_expr: str, *, concrete: bool = False) -> str:
+    """Return `key_expr` if zenoh accepts it (canon form), else raise ValueError."""
+    try:
+        zenoh.KeyExpr(key_expr)
+    except zenoh.ZError as exc:
+        raise ValueError(f"invalid key expression {key_expr!r}: {exc}") from None
+    if concrete and "*" in key_expr:
+        raise ValueError(f"key {key_expr!r} must be concrete (no wildcards)")
+    return key_expr
+
+
+def key_expr_intersects(a: str, b: str) -> bool:
+    """zenoh's own answer to "do these key expressions share a key?" (a reference for tests)."""
+    return bool(zenoh.KeyExpr(a).intersects(b))
+
+
+class _Declared:
+    """Something undeclarable, tracked by its bus so `ZenohBus.close()` can undeclare it first."""
+
+    def __init__(self, bus: ZenohBus) -> None:
+        self._bus = bus
+        self.closed = False
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        with contextlib.suppress(zenoh.ZError):  # session already closed: zenoh undeclared it
+            self._undeclare()
+        self._bus._forget(self)
+
+    def _undeclare(self) -> None:
+        raise NotImplementedError
+
+
+class _CallbackDeclared(_Declared):
+    """A subscriber or liveliness watch: undeclare, then wait for zenoh's drop (see module docstring)."""
+
+    def __init__(self, bus: ZenohBus) -> None:
+        super().__init__(bus)
+        self.errors = 0
+        self._dropped = threading.Event()
+        self._thread_id: int | None = None
+        self._handle: Any = None
+
+    def _handler(self, on_item: Any) -> zenoh.handlers.Callback[Any]:
+        return zenoh.handlers.Callback(on_item, self._dropped.set)
+
+    def _undeclare(self) -> None:
+        self._handle.undeclare()
+        if threading.get_ident() != self._thread_id and not self._dropped.wait(_DROP_WAIT_S):
+            log.warning("callback still busy %.1f s after undeclare", _DROP_WAIT_S)
+
+
+class ZenohSubscription(_CallbackDeclared):
+    def __init__(self, bus: ZenohBus, key_expr: str, callback: SampleCallback) -> None:
+        super().__init__(bus)
+        self.key_expr = key_expr
+        self._callback = callback
+        self._handle = bus.session.declare_subscriber(key_expr, self._handler(self._on_sample))
+
+    def _on_sample(self, zs: zenoh.Sample) -> None:
+        self._thread_id = threading.get_ident()
+        if self.closed or zs.kind != zenoh.SampleKind.PUT:
+            return
+        att = zs.attachment
+        sample = Sample(
+            str(zs.key_expr), zs.payload.to_bytes(), str(zs.encoding), None if att is None else att.to_bytes()
+        )
+        try:
+            self._callback(sample)
+        except Exception:
+            self.errors += 1
+            log.exception("subscription callback failed on %s", sample.key)
+
+
+class ZenohLivelinessWatch(_CallbackDeclared):
+    def __init__(self, bus: ZenohBus, key_expr: str, callback: LivelinessCallback) -> None:
+        super().__init__(bus)
+        self._callback = callback
+        self._handle = bus.session.liveliness().declare_subscriber(
+            key_expr, self._handler(self._on_sample), history=True
+        )
+
+    def _on_sample(self, zs: zenoh.Sample) -> None:
+        self._thread_id = threading.get_ident()
+        if self.closed:
+            return
+        key = str(zs.key_expr)
+        try:
+            self._callback(key, zs.kind == zenoh.SampleKind.PUT)
+        except Exception:
+            self.errors += 1
+            log.exception("liveliness callback failed on %s", key)
+
+
+class ZenohToken(_Declared):
+    def __init__(self, bus: ZenohBus, key: str) -> None:
+        super().__init__(bus)
+        self.key = key
+        self._token = bus.session.liveliness().declare_token(key)
+
+    def _undeclare(self) -> None:
+        self._token.undeclare()
+
+
+class ZenohPublisher(_Declared):
+    def __init__(self, bus: ZenohBus, key: str, realtime: bool) -> None:
+        super().__init__(bus)
+        self.key = key
+        self.realtime = realtime
+        # CongestionControl.DROP for every publisher: a put never waits for a slow link (the default; BLOCK
+        # would let one stuck subscriber stall the control loop).
+        if realtime:
+            self._pub = bus.session.declare_publisher(
+                key,
+                encoding=MSGPACK,
+                congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.REAL_TIME,
+                express=True,
+            )
+        else:
+            self._pub = bus.session.declare_publisher(
+                key, encoding=MSGPACK, congestion_control=zenoh.CongestionControl.DROP
+            )
+        self._encodings: dict[str, zenoh.Encoding] = {}
+
+    def put(self, payload: bytes, *, encoding: str = MSGPACK, attachment: bytes | None = None) -> None:
+        enc = self._encodings.get(encoding)
+        if enc is None:
+            enc = self._encodings[encoding] = zenoh.Encoding(encoding)
+        try:
+            self._pub.put(payload, encoding=enc, attachment=attachment)
+        except zenoh.ZError as exc:
+            raise BusClosedError(f"cannot publish on {self.key!r}: {exc}") from None
+
+    def _undeclare(self) -> None:
+        self._pub.undeclare()
+
+
+class ZenohBus:
+    """A `Bus` on one zenoh session; `open_bus(config)` makes one. Also the router: `mode="router"`."""
+
+    def __init__(self, session: zenoh.Session, config: BusConfig) -> None:
+        self.session = session
+        self.config = config
+        self._declared: dict[int, _Declared] = {}
+        self._lock = threading.Lock()
+        self.closed = False
+
+    def __enter__(self) -> ZenohBus:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+    # --- Bus ---
+    def publisher(self, key: str, *, realtime: bool = False) -> ZenohPublisher:
+        validate_key_expr(key, concrete=True)
+        return self._track(lambda: ZenohPublisher(self, key, realtime))
+
+    def subscribe(self, key_expr: str, callback: SampleCallback) -> ZenohSubscription:
+        validate_key_expr(key_expr)
+        return self._track(lambda: ZenohSubscription(self, key_expr, callback))
+
+    def declare_token(self, key: str) -> ZenohToken:
+        validate_key_expr(key, concrete=True)
+        return self._track(lambda: ZenohToken(self, key))
+
+    def watch_liveliness(self, key_expr: str, callback: LivelinessCallback) -> ZenohLivelinessWatch:
+        validate_key_expr(key_expr)
+        return self._track(lambda: ZenohLivelinessWatch(self, key_expr, callback))
+
+    def close(self) -> None:
+        """Undeclare everything (subscribers first, so no callback runs during teardown), then close."""
+        with self._lock:
+            if self.closed:
+                return
+            self.closed = True
+            declared = list(self._declared.values())
+        declared.sort(key=lambda d: not isinstance(d, _CallbackDeclared))
+        for d in declared:
+            d.close()
+        self.session.close()
+
+    # --- zenoh-specific introspection (tests, diagnostics) ---
+    @property
+    def zid(self) -> str:
+        return str(self.session.zid())
+
+    def peers(self) -> list[str]:
+        """Zenoh ids of the peers this session has a direct link to."""
+        return [str(z) for z in self.session.info.peers_zid()]
+
+    def routers(self) -> list[str]:
+        """Zenoh ids of the routers this session has a direct link to."""
+        return [str(z) for z in self.session.info.routers_zid()]
+
+    # --- bookkeeping ---
+    def _track(self, make: Callable[[], _T]) -> _T:
+        with self._lock:
+            if self.closed:
+                raise BusClosedError("bus is closed")
+            obj = make()
+            self._declared[id(obj)] = obj
+            return obj
+
+    def _forget(self, obj: _Declared) -> None:
+        with self._lock:
+            self._declared.pop(id(obj), None)
+
+
+def zenoh_config(config: BusConfig) -> zenoh.Config:
+    return zenoh.Config.from_json5(json.dumps(config.to_zenoh_json()))
+
+
+def open_bus(config: BusConfig) -> ZenohBus:
+    """Open a zenoh session for `config`.
+
+    A peer whose router is not up yet still opens (after ~0.5 s of scouting) and joins when the router
+    appears; a client, or a router that cannot listen, raises ConnectionError."""
+    try:
+        session = zenoh.open(zenoh_config(config))
+    except zenoh.ZError as exc:
+        raise ConnectionError(f"cannot open zenoh session ({config.mode}): {exc}") from None
+    return ZenohBus(session, config)

@@ -1,0 +1,81 @@
+"""Perception stub: invaders that move unpredictably (to the arm), published at ~30 Hz of simulated time.
+
+Reads ``marble/<robot>/state`` (for the simulated clock, so lockstep runs replay the same motion); writes
+``marble/<robot>/invaders`` (Invaders) and ``marble/<robot>/health/perception``; liveliness token
+``marble/<robot>/alive/perception``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+from dataclasses import dataclass, field
+
+import msgspec
+
+from marble import scenarios
+from marble.messages import keys
+from marble.messages import types as T
+from marble.messages.codec import encode
+from marble.runtime.bus import Bus, Latest, Sample
+from marble.runtime.service import CommonConfig, ServiceShell
+
+
+@dataclass(frozen=True, slots=True)
+class PerceptionConfig:
+    common: CommonConfig = field(default_factory=CommonConfig)
+    scenario: str = "invaders"
+    rate_hz: float = 30.0
+    n_random: int | None = None  # override the scenario's number of random invaders
+
+
+def invaders_message(scenario: scenarios.Scenario, t_s: float, seq: int, stamp_s: float) -> T.Invaders:
+    return T.Invaders(
+        seq=seq,
+        stamp_s=stamp_s,
+        t_s=t_s,
+        invaders=[
+            T.Invader(id=i.id, position=i.position, velocity=i.velocity, radius=i.radius)
+            for i in scenario.invaders(t_s)
+        ],
+    )
+
+
+def run(config: PerceptionConfig, shell: ServiceShell, stop: threading.Event) -> None:
+    import time
+
+    scenario = scenarios.SCENARIOS[config.scenario]
+    if config.n_random is not None:
+        scenario = scenarios.Scenario(**{**scenario.__dict__, "n_random": config.n_random})
+    latest: Latest[Sample] = Latest()
+    sub = shell.bus.subscribe(keys.state(shell.robot), latest)
+    pub = shell.bus.publisher(keys.invaders(shell.robot))
+    decoder = msgspec.msgpack.Decoder(T.PlantState)
+    period = 1.0 / config.rate_hz
+    last_t, seq = -1.0, 0
+    try:
+        while not stop.is_set():
+            sample = latest.get()
+            t_sim = 0.0
+            if sample is not None:
+                with contextlib.suppress(msgspec.MsgspecError):
+                    t_sim = decoder.decode(sample.payload).t_s
+            if sample is None or t_sim >= last_t + period or t_sim < last_t:
+                pub.put(encode(invaders_message(scenario, t_sim, seq, time.time())))
+                last_t, seq = t_sim, seq + 1
+            stop.wait(0.005 if sample is not None else period)
+    finally:
+        sub.close()
+
+
+def main(config: PerceptionConfig, bus: Bus | None = None) -> int:
+    with ServiceShell(config.common, "perception", bus) as shell:
+        thread = threading.Thread(target=run, args=(config, shell, shell.stop), daemon=True)
+        thread.start()
+        shell.announce(f"scenario {config.scenario}")
+        try:
+            shell.run_until_stopped(lambda: ("ok", f"scenario {config.scenario}", {}))
+        finally:
+            shell.stop.set()
+            thread.join(timeout=2.0)
+    return 0

@@ -1,0 +1,255 @@
+"""Plant service: the Exudyn arm stepped exactly one axis period at a time.
+
+Writes ``marble/<robot>/state`` (PlantState, once per period), ``marble/<robot>/deadline`` (DeadlineReport,
+~10 Hz), ``marble/<robot>/health/plant``; reads ``marble/<robot>/effort/*`` (AxisEffort). Liveliness token
+``marble/<robot>/alive/plant``.
+
+Per period k: publish state k, wait for the three efforts that answer it (real time: until the deadline;
+lockstep: until all are there), apply them for one period, step. A missing effort is reused once, then that
+axis is braked (joint damping, gravity held) until it answers again.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+import traceback
+from dataclasses import dataclass, field
+from typing import Literal
+
+import msgspec
+import numpy as np
+
+from marble.core import arm as arm_model
+from marble.messages import keys
+from marble.messages import types as T
+from marble.messages.codec import encode
+from marble.runtime.bus import Sample
+from marble.runtime.service import CommonConfig, ServiceShell
+from services.plant.deadline import DeadlineMonitor
+
+Clock = Literal["realtime", "lockstep"]
+
+
+@dataclass(frozen=True, slots=True)
+class PlantConfig:
+    common: CommonConfig = field(default_factory=CommonConfig)
+    arm: arm_model.ArmParams = field(default_factory=arm_model.ArmParams)
+    rate_hz: float = 1000.0
+    clock: Clock = "realtime"
+    duration_s: float | None = None  # simulated seconds; None: until stopped
+    q0: tuple[float, float, float] = (0.0, 0.3, 0.6)
+    wall: tuple[tuple[float, float, float], float, float] | None = None  # (normal, offset_m, stiffness_n_per_m)
+    noise_strength: float = 0.0  # white-noise end-point force strength S, N^2 s (isotropic)
+    noise_seed: int = 0
+    brake_damping: tuple[float, float, float] = (8.0, 12.0, 60.0)  # N m s/rad, N m s/rad, N s/m
+    reuse: int = 1  # periods a missing effort is reused before the axis is braked
+    guard_fraction: float = 0.1  # of the period, kept after the deadline for stepping and publishing
+    lockstep_timeout_s: float = 0.5  # lockstep: an axis silent this long is a miss
+    warmup_timeout_s: float = 30.0  # wait this long for the first answer of every axis
+
+
+class EffortGather:
+    """Bus callback that collects the efforts answering the current state (runs on bus threads)."""
+
+    def __init__(self, monitor: DeadlineMonitor) -> None:
+        self._decoder = msgspec.msgpack.Decoder(T.AxisEffort)
+        self._lock = threading.Lock()
+        self._all = threading.Event()
+        self._seq = -1
+        self.tau: list[float | None] = [None, None, None]
+        self.cmd_seq: list[int] = [-1, -1, -1]
+        self.last_arrival = 0.0
+        self.monitor = monitor
+        self.rejected = 0
+
+    def expect(self, seq: int) -> None:
+        with self._lock:
+            self._seq = seq
+            self.tau = [None, None, None]
+            self._all.clear()
+
+    def __call__(self, sample: Sample) -> None:
+        try:
+            e = self._decoder.decode(sample.payload)
+        except msgspec.MsgspecError:
+            self.rejected += 1
+            return
+        now = time.perf_counter()
+        with self._lock:
+            if e.seq == self._seq and self.tau[e.axis] is None:
+                self.tau[e.axis] = e.tau
+                self.cmd_seq[e.axis] = e.cmd_seq
+                self.last_arrival = now
+                if all(t is not None for t in self.tau):
+                    self._all.set()
+            elif e.seq < self._seq:
+                self.monitor.count_late(e.axis)
+
+    def wait(self, timeout_s: float) -> bool:
+        return self._all.wait(max(0.0, timeout_s))
+
+    def take(self) -> tuple[list[float | None], float]:
+        with self._lock:
+            return list(self.tau), self.last_arrival
+
+
+class PlantLoop:
+    def __init__(self, config: PlantConfig, shell: ServiceShell) -> None:
+        from services.plant.model import ArmPlant, WallSpec  # exudyn lives there
+
+        self.config = config
+        self.shell = shell
+        self.period_s = 1.0 / config.rate_hz
+        wall = None
+        if config.wall is not None:
+            normal, offset, k = config.wall
+            n = math.sqrt(sum(c * c for c in normal))
+            if n == 0:
+                raise ValueError("the wall normal must be a non-zero vector")
+            unit = (normal[0] / n, normal[1] / n, normal[2] / n)
+            wall = WallSpec(normal=unit, offset_m=offset, stiffness_n_per_m=k)
+        self.plant = ArmPlant(config.arm, self.period_s, q0=config.q0, wall=wall)
+        self.monitor = DeadlineMonitor(reuse=config.reuse)
+        self.gather = EffortGather(self.monitor)
+        self.rng = np.random.default_rng(config.noise_seed)
+        robot = shell.robot
+        self._state_pub = shell.bus.publisher(keys.state(robot), realtime=True)
+        self._deadline_pub = shell.bus.publisher(keys.deadline(robot))
+        self._sub = shell.bus.subscribe(keys.effort(robot, "*"), self.gather)
+        self.last_tau = [0.0, 0.0, 0.0]
+        self.cmd_seq = -1
+        self.f_ext = (0.0, 0.0, 0.0)
+        self.finished = threading.Event()
+        self.failed: BaseException | None = None
+        self.phase = "warming up"
+
+    def _publish_state(self, seq: int) -> float:
+        p = self.plant
+        msg = T.PlantState(
+            seq=seq,
+            t_s=float(p.t_s),
+            stamp_s=time.time(),
+            q=tuple(p.q.tolist()),  # type: ignore[arg-type]
+            qd=tuple(p.qd.tolist()),
+            x=tuple(p.x_ee.tolist()),
+            v=tuple(p.v_ee.tolist()),  # type: ignore[arg-type]
+            f_contact=tuple(p.f_contact_world.tolist()),
+            f_ext=self.f_ext,  # type: ignore[arg-type]
+            cmd_seq=self.cmd_seq,
+        )
+        t = time.perf_counter()
+        self._state_pub.put(encode(msg))
+        return t
+
+    def warm_up(self, stop: threading.Event) -> bool:
+        """Publish state 0 until every axis has answered it once (peer links take a moment to open)."""
+        deadline = time.monotonic() + self.config.warmup_timeout_s
+        self.gather.expect(0)
+        while not stop.is_set() and time.monotonic() < deadline:
+            self._publish_state(0)
+            if self.gather.wait(0.05):
+                return True
+        return False
+
+    def _apply(self, actions: list[str], arrived_tau: list[float | None]) -> list[float]:
+        tau = []
+        q, qd = self.plant.q, self.plant.qd
+        g = arm_model.gravity_effort(q, self.config.arm)
+        for i, action in enumerate(actions):
+            if action == "effort":
+                value = float(arrived_tau[i])  # type: ignore[arg-type]
+                self.last_tau[i] = value
+            elif action == "reuse":
+                value = self.last_tau[i]
+            else:  # brake: a damped stop that holds the arm's weight
+                value = -self.config.brake_damping[i] * float(qd[i]) + float(g[i])
+            tau.append(value if math.isfinite(value) else 0.0)
+        return tau
+
+    def run(self, stop: threading.Event) -> None:
+        try:
+            self._run(stop)
+        except BaseException as exc:  # the process must not live on without its loop
+            self.failed = exc
+            traceback.print_exc()
+            self.finished.set()
+
+    def _run(self, stop: threading.Event) -> None:
+        cfg, h = self.config, self.period_s
+        if not self.warm_up(stop):
+            self.phase = "warm-up timed out: running with brakes on silent axes"
+        self.phase = "running"
+        reports_every = max(1, round(cfg.rate_hz / 10))
+        n_total = None if cfg.duration_s is None else round(cfg.duration_s * cfg.rate_hz)
+        guard = cfg.guard_fraction * h
+        t0 = time.perf_counter()
+        k = 0
+        noise_sigma = math.sqrt(cfg.noise_strength / h) if cfg.noise_strength > 0 else 0.0
+        while not stop.is_set() and (n_total is None or k < n_total):
+            tick = t0 + k * h
+            overrun = cfg.clock == "realtime" and time.perf_counter() > tick + 0.5 * h
+            self.gather.expect(k)
+            t_pub = self._publish_state(k)
+            if cfg.clock == "realtime":
+                self.gather.wait(tick + h - guard - time.perf_counter())
+            else:
+                self.gather.wait(cfg.lockstep_timeout_s)
+            arrived, t_last = self.gather.take()
+            complete = all(t is not None for t in arrived)
+            latency = (t_last - t_pub) * 1e6 if complete else None
+            actions = self.monitor.close_cycle([t is not None for t in arrived], latency, overrun)
+            tau = self._apply(actions, arrived)
+            self.cmd_seq = min(self.gather.cmd_seq)
+            if noise_sigma:
+                f = self.rng.normal(0.0, noise_sigma, 3)
+                self.f_ext = (float(f[0]), float(f[1]), float(f[2]))
+            self.plant.step(tau, self.f_ext)
+            k += 1
+            if k % reports_every == 0:
+                self._deadline_pub.put(encode(self.monitor.report(time.time(), self.plant.t_s, cfg.rate_hz, cfg.clock)))
+            if cfg.clock == "realtime":
+                pause = t0 + k * h - time.perf_counter()
+                if pause > 0:
+                    time.sleep(pause)
+        self._deadline_pub.put(encode(self.monitor.report(time.time(), self.plant.t_s, cfg.rate_hz, cfg.clock)))
+        self.phase = "finished"
+        self.finished.set()
+
+    def status(self) -> tuple[T.Status, str, dict[str, float]]:
+        m = self.monitor
+        figures = {
+            "cycles": float(m.cycles),
+            "miss_rate": m.miss_rate,
+            "t_s": self.plant.t_s,
+            "brake": float(sum(m.brake)),
+        }
+        status: T.Status = "ok" if self.phase == "running" else "starting"
+        if self.phase == "finished":
+            status = "stopping"
+        return status, f"{self.phase}, {self.config.clock} clock at {self.config.rate_hz:g} Hz", figures
+
+    def close(self) -> None:
+        self._sub.close()
+
+
+def main(config: PlantConfig) -> int:
+    with ServiceShell(config.common, "plant") as shell:
+        loop = PlantLoop(config, shell)
+        thread = threading.Thread(target=loop.run, args=(shell.stop,), name="plant-loop", daemon=True)
+        shell.announce(f"{config.clock} clock at {config.rate_hz:g} Hz")
+        thread.start()
+
+        def watch() -> None:
+            loop.finished.wait()
+            shell.stop.set()
+
+        threading.Thread(target=watch, daemon=True).start()
+        try:
+            shell.run_until_stopped(loop.status)
+        finally:
+            shell.stop.set()
+            thread.join(timeout=5.0)
+            loop.close()
+    return 1 if loop.failed is not None else 0

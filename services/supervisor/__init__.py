@@ -1,0 +1,423 @@
+"""Supervisor (asyncio, one task group): tasks -> impedance commands, process supervision, safe mode, report.
+
+Reads ``marble/<robot>/state``, ``.../invaders``, ``.../deadline``, ``.../command/task`` (TaskCommand from any
+client), liveliness ``marble/<robot>/alive/*``; writes ``marble/<robot>/command/impedance`` (ImpedanceCommand,
+re-published every 20 ms of simulated time with a time-to-live), ``.../health/supervisor``, ``.../error``.
+
+Embedded (``marble up``): it also starts the router and every service as child processes and restarts the ones
+that die. In compose mode (``spawn=False``) the containers are the processes: it supervises, never spawns.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import math
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from marble import scenarios
+from marble.messages import keys
+from marble.messages import types as T
+from marble.messages.codec import Decoder, encode
+from marble.messages.validate import Envelope, check_task
+from marble.runtime.bus import BoundedQueue, Sample
+from marble.runtime.service import CommonConfig, ServiceShell
+from services.supervisor import policy
+from services.supervisor.children import Child, Children, python_module
+from services.supervisor.monitor import Monitor
+
+
+@dataclass(frozen=True, slots=True)
+class SupervisorConfig:
+    common: CommonConfig = field(default_factory=CommonConfig)
+    scenario: str = "invaders"
+    spawn: bool = True
+    rate_hz: float = 1000.0
+    clock: Literal["realtime", "lockstep"] = "realtime"
+    duration_s: float | None = None  # simulated seconds
+    until_done: bool = False  # stop once every target of the scenario is reached
+    dashboard: bool = False
+    rrd_path: Path | None = None
+    report_path: Path | None = None
+    router_endpoint: str = "tcp/127.0.0.1:7447"
+    invaders: int | None = None
+    command_period_s: float = 0.02  # simulated time between re-commands
+    reach_tol_m: float = 0.03
+    settle_speed_mps: float = 0.05
+    settle_time_s: float = 0.2
+    target_timeout_s: float = 30.0
+    safe_stop_brakes: int = 20  # brake periods within one deadline report that trigger the safe stop
+    safe_release_s: float = 1.0  # healthy this long (wall) before leaving the safe stop
+    progress: bool = True
+    log_dir: Path | None = None
+    policy: policy.PolicyParams = field(default_factory=policy.PolicyParams)
+    extra_service_args: tuple[str, ...] = ()
+
+
+class Supervisor:
+    def __init__(self, config: SupervisorConfig, shell: ServiceShell) -> None:
+        self.config = config
+        self.shell = shell
+        self.scenario = scenarios.SCENARIOS[config.scenario]
+        self.monitor = Monitor()
+        robot = shell.robot
+        bus = shell.bus
+        self._cmd_pub = bus.publisher(keys.impedance(robot))
+        self.tasks_in: BoundedQueue[Sample] = BoundedQueue(64)
+        self._subs = [
+            bus.subscribe(keys.state(robot), self.monitor.on_state),
+            bus.subscribe(keys.invaders(robot), self.monitor.on_invaders),
+            bus.subscribe(keys.deadline(robot), self.monitor.on_deadline),
+            bus.subscribe(keys.task(robot), self.tasks_in),
+            bus.watch_liveliness(keys.alive(robot, "*"), self.monitor.on_liveliness),
+        ]
+        self._task_decoder = Decoder(T.TaskCommand, lambda t: check_task(t, Envelope(), time.time(), config.policy.arm))
+        self.seq = 0
+        self.target_index = 0
+        self.targets_reached = 0
+        self.target_started_t = 0.0
+        self.settled_since: float | None = None
+        self.client_task: T.TaskCommand | None = None
+        self.safe_mode = False
+        self.safe_stops = 0
+        self._last_brakes: tuple[int, int, int] | None = None
+        self._healthy_since = 0.0
+        self.last_cmd_t = -math.inf
+        self.done = asyncio.Event()
+        self.mode = "starting"
+
+    # --- the task -> impedance policy, every 20 ms of simulated time --------------------------------------
+
+    def current_target(self) -> T.Vec3:
+        if self.client_task is not None:
+            return self.client_task.target
+        targets = self.scenario.targets
+        return targets[min(self.target_index, len(targets) - 1)]
+
+    def _advance_targets(self, st: T.PlantState) -> None:
+        if self.client_task is not None:
+            return
+        targets = self.scenario.targets
+        if self.target_index >= len(targets):
+            return
+        target = targets[self.target_index]
+        near = math.dist(st.x, target) < self.config.reach_tol_m
+        slow = math.sqrt(sum(v * v for v in st.v)) < self.config.settle_speed_mps
+        if near and slow:
+            self.settled_since = st.t_s if self.settled_since is None else self.settled_since
+            if st.t_s - self.settled_since >= self.config.settle_time_s:
+                self.targets_reached += 1
+                self._next_target(st.t_s)
+        else:
+            self.settled_since = None
+            if st.t_s - self.target_started_t > self.config.target_timeout_s:
+                print(
+                    f"supervisor: target {self.target_index + 1} not reached in "
+                    f"{self.config.target_timeout_s} s; moving on",
+                    flush=True,
+                )
+                self._next_target(st.t_s)
+
+    def _next_target(self, t_s: float) -> None:
+        self.target_index += 1
+        self.settled_since = None
+        self.target_started_t = t_s
+        if self.target_index >= len(self.scenario.targets):
+            if self.scenario.loop_targets:
+                self.target_index = 0
+            elif self.config.until_done:
+                self.done.set()
+
+    def _take_tasks(self) -> None:
+        while (sample := self.tasks_in.get_nowait()) is not None:
+            task = self.shell.boundary.decode(self._task_decoder, sample.key, sample.payload, sample.encoding)
+            if task is not None:
+                self.client_task = task
+                self.shell.task_seq = task.seq
+
+    def _check_deadlines(self) -> None:
+        dl = self.monitor.deadline
+        if dl is None:
+            return
+        now = time.monotonic()
+        if self._last_brakes is not None:
+            new_brakes = max(b - a for a, b in zip(self._last_brakes, dl.brake, strict=True))
+            if new_brakes >= self.config.safe_stop_brakes and not self.safe_mode:
+                self.safe_mode = True
+                self.safe_stops += 1
+                print(f"supervisor: repeated deadline misses ({new_brakes} braked periods): safe stop", flush=True)
+            if new_brakes > 0:
+                self._healthy_since = now
+            elif self.safe_mode and now - self._healthy_since > self.config.safe_release_s:
+                self.safe_mode = False
+                print("supervisor: axes healthy again: resuming", flush=True)
+        self._last_brakes = dl.brake
+
+    def command(self) -> None:
+        """Re-command when 20 ms of simulated time have passed since the last command."""
+        st = self.monitor.state
+        if st is None or st.t_s - self.last_cmd_t < self.config.command_period_s:
+            return
+        self.last_cmd_t = st.t_s
+        self._take_tasks()
+        self._check_deadlines()
+        self._advance_targets(st)
+        q, qd = np.asarray(st.q), np.asarray(st.qd)
+        p = self.config.policy
+        self.seq += 1
+        now = time.time()
+        inv = self.monitor.invaders
+        invaders = list(inv.invaders) if inv is not None else []
+        task = self.client_task
+        if self.safe_mode:
+            cmd, bound = (
+                policy.safe_stop_command(self.seq, now, st.x, p),
+                policy.command_bound(policy.safe_stop_command(self.seq, now, st.x, p), q, qd, p),
+            )
+            self.mode = "safe_stop"
+        elif task is not None and task.kind == "hold":
+            assert task.force_tol_n is not None and task.position_tol_m is not None
+            cmd, bound = policy.hold_command(
+                self.seq, now, task.target, q, qd, task.force_tol_n, task.position_tol_m, task.velocity_tol_mps, p
+            )
+            self.mode = "hold"
+        else:
+            damping = None
+            if task is not None and task.kind in ("manipulate", "transport"):
+                damping = policy.static_rule_damping(task)
+            cmd, bound = policy.reach_command(
+                self.seq,
+                now,
+                self.current_target(),
+                invaders,
+                q,
+                qd,
+                p,
+                damping,
+                label=f"reach target {self.target_index + 1}",
+            )
+            self.mode = "reach"
+        self.monitor.add_bound(cmd.seq, bound)
+        self._cmd_pub.put(encode(cmd))
+        self.shell.cmd_seq = cmd.seq
+
+    def status(self) -> tuple[T.Status, str, dict[str, float]]:
+        figures = {
+            "targets_reached": float(self.targets_reached),
+            "collisions": float(self.monitor.collisions),
+            "max_speed_mps": self.monitor.max_speed,
+            "speed_bound_mps": self.monitor.max_bound,
+            "safe_stops": float(self.safe_stops),
+        }
+        if math.isfinite(self.monitor.min_clearance):
+            figures["min_clearance_m"] = self.monitor.min_clearance
+        status: T.Status = "safe_stop" if self.safe_mode else ("ok" if self.monitor.state else "starting")
+        return status, f"{self.mode}, target {self.target_index + 1}/{len(self.scenario.targets)}", figures
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.close()
+
+
+# --- the embedded system ------------------------------------------------------------------------------------
+
+
+def service_children(config: SupervisorConfig) -> list[Child]:
+    common = ["--robot", config.common.robot, "--connect", config.router_endpoint]
+    if config.common.bus.lowlatency:
+        common.append("--lowlatency")
+    common += list(config.extra_service_args)
+    plant = ["--rate", str(config.rate_hz), "--clock", config.clock]
+    if config.duration_s is not None:
+        plant += ["--duration", str(config.duration_s)]
+    perception = ["--scenario", config.scenario]
+    if config.invaders is not None:
+        perception += ["--invaders", str(config.invaders)]
+    children = [Child(f"axis{i}", python_module("services.axis", "--axis", str(i), *common)) for i in range(3)]
+    children.append(Child("perception", python_module("services.perception", *perception, *common)))
+    children.append(Child("plant", python_module("services.plant", *plant, *common), restart=True))
+    if config.dashboard:
+        dash = ["--rrd", str(config.rrd_path)] if config.rrd_path else []
+        children.append(Child("dashboard", python_module("services.dashboard", *dash, *common)))
+    return children
+
+
+def report(sup: Supervisor, children: Children, wall_s: float) -> dict[str, object]:
+    m = sup.monitor
+    dl = m.deadline
+    cycles = dl.cycles if dl else 0
+    misses = [a - b for a, b in zip((cycles,) * 3, dl.on_time, strict=True)] if dl else [0, 0, 0]
+    lat = dl.latency_total_us if dl else T.Latency()
+    restarts = {c.name: c.restarts for c in children.children.values() if c.restarts}
+    recovery = [r for c in children.children.values() for r in c.recovery_s]
+    return {
+        "scenario": sup.config.scenario,
+        "clock": sup.config.clock,
+        "duration_s": dl.t_s if dl else 0.0,
+        "wall_s": wall_s,
+        "rate_hz": sup.config.rate_hz,
+        "cycles": cycles,
+        "deadline_misses": {f"axis{i}": misses[i] for i in range(3)},
+        "late": {f"axis{i}": dl.late[i] for i in range(3)} if dl else {},
+        "braked_periods": {f"axis{i}": dl.brake[i] for i in range(3)} if dl else {},
+        "cycles_missed": dl.cycles_missed if dl else 0,
+        "miss_rate": (dl.cycles_missed / cycles) if dl and cycles else 0.0,
+        "overruns": dl.overruns if dl else 0,
+        "cycle_latency_us": {"p50": lat.p50, "p99": lat.p99, "p999": lat.p999, "max": lat.max},
+        "min_clearance_m": m.min_clearance if math.isfinite(m.min_clearance) else None,
+        "collisions": m.collisions,
+        "targets_reached": sup.targets_reached,
+        "targets_total": len(sup.scenario.targets),
+        "max_speed_mps": m.max_speed,
+        "speed_bound_mps": m.max_bound,
+        "speed_bound_violations": m.bound_violations,
+        "min_speed_margin_mps": m.min_bound_margin if math.isfinite(m.min_bound_margin) else None,
+        "safe_stops": sup.safe_stops,
+        "restarts": sum(restarts.values()),
+        "restarts_by_service": restarts,
+        "recovery_s": recovery,
+        "rejected_messages": sup.shell.boundary.rejected,
+        "commands_sent": sup.seq,
+        "realtime_factor": (dl.t_s / wall_s) if dl and wall_s > 0 else 0.0,
+    }
+
+
+def summary_text(r: dict[str, object]) -> str:
+    lat = r["cycle_latency_us"]
+    assert isinstance(lat, dict)
+    clearance = r["min_clearance_m"]
+    return "\n".join(
+        [
+            f"marble: {r['scenario']} scenario, {r['clock']} clock at {r['rate_hz']:g} Hz",
+            f"  simulated {r['duration_s']:.2f} s in {r['wall_s']:.2f} s wall ({r['realtime_factor']:.2f}x real time), "
+            f"{r['cycles']} cycles",
+            f"  targets reached     {r['targets_reached']} of {r['targets_total']}",
+            f"  collisions          {r['collisions']}   (min clearance "
+            f"{'n/a' if clearance is None else f'{clearance * 1000:.0f} mm'})",
+            f"  top speed           {r['max_speed_mps']:.3f} m/s  (energy bound {r['speed_bound_mps']:.3f} m/s, "
+            f"{r['speed_bound_violations']} violations)",
+            f"  deadline misses     {r['cycles_missed']} cycles ({100 * float(r['miss_rate']):.3f} %), per axis "  # type: ignore[arg-type]
+            f"{list(r['deadline_misses'].values())}",  # type: ignore[attr-defined]
+            f"  cycle latency       p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, p99.9 {lat['p999']:.0f} us, "
+            f"max {lat['max']:.0f} us",
+            f"  safe stops {r['safe_stops']}, restarts {r['restarts']}, rejected messages {r['rejected_messages']}",
+        ]
+    )
+
+
+async def progress(sup: Supervisor, stop: asyncio.Event) -> None:
+    tty = sys.stdout.isatty()
+    last_print = 0.0
+    while not stop.is_set():
+        await asyncio.sleep(0.5)
+        m, dl, st = sup.monitor, sup.monitor.deadline, sup.monitor.state
+        if st is None or dl is None:
+            continue
+        line = (
+            f"t={st.t_s:6.1f} s  target {min(sup.target_index + 1, len(sup.scenario.targets))}/"
+            f"{len(sup.scenario.targets)}  reached {sup.targets_reached}  "
+            f"miss {100 * dl.cycles_missed / max(1, dl.cycles):.2f} %  "
+            f"p99 {dl.latency_us.p99:4.0f} us  speed {m.max_speed:.2f}/{m.max_bound:.2f} m/s  "
+            f"clearance {m.min_clearance * 1000 if math.isfinite(m.min_clearance) else float('nan'):.0f} mm  "
+            f"collisions {m.collisions}  {sup.mode}"
+        )
+        if tty:
+            print("\r" + line[:200], end="", flush=True)
+        elif time.monotonic() - last_print > 5.0:
+            print(line, flush=True)
+            last_print = time.monotonic()
+    if tty:
+        print()
+
+
+async def run(config: SupervisorConfig) -> dict[str, object]:
+    children = Children(log_dir=config.log_dir)
+    if config.log_dir is not None:
+        config.log_dir.mkdir(parents=True, exist_ok=True)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    started = time.monotonic()
+    order = ["dashboard", "plant", "perception", "axis0", "axis1", "axis2", "router"]
+    try:
+        if config.spawn:
+            await children.start(
+                Child(
+                    "router",
+                    python_module(
+                        "services.router",
+                        "--listen",
+                        config.router_endpoint,
+                        *(["--lowlatency"] if config.common.bus.lowlatency else []),
+                    ),
+                    restart=True,
+                )
+            )
+        with ServiceShell(config.common, "supervisor") as shell:
+            sup = Supervisor(config, shell)
+            try:
+                if config.spawn:
+                    for child in service_children(config):
+                        await children.start(child)
+                shell.announce(f"scenario {config.scenario}")
+                started = time.monotonic()
+                async with asyncio.TaskGroup() as tg:
+                    tg.create_task(_policy_loop(sup, stop))
+                    tg.create_task(_health_loop(shell, sup, stop))
+                    if config.progress:
+                        tg.create_task(progress(sup, stop))
+                    tg.create_task(_end_watch(sup, children, stop))
+                wall = time.monotonic() - started
+                result = report(sup, children, wall)
+            finally:
+                await children.stop_all([n for n in order if n != "router"])
+                sup.close()
+    finally:
+        await children.stop_all(order)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+    return result
+
+
+async def _policy_loop(sup: Supervisor, stop: asyncio.Event) -> None:
+    while not stop.is_set():
+        sup.command()
+        await asyncio.sleep(0.002)
+
+
+async def _health_loop(shell: ServiceShell, sup: Supervisor, stop: asyncio.Event) -> None:
+    while not stop.is_set():
+        s, detail, figures = sup.status()
+        shell.publish_health(s, detail, figures)
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(stop.wait(), 0.5)
+
+
+async def _end_watch(sup: Supervisor, children: Children, stop: asyncio.Event) -> None:
+    """The run ends on a signal, when the plant finished its duration, or when every target is reached."""
+    while not stop.is_set():
+        plant = children.children.get("plant")
+        if sup.done.is_set() or (plant is not None and plant.finished):
+            await asyncio.sleep(0.3)  # the last deadline report
+            stop.set()
+        await asyncio.sleep(0.05)
+
+
+def main(config: SupervisorConfig) -> int:
+    result = asyncio.run(run(config))
+    text = summary_text(result)
+    print(text, flush=True)
+    if config.report_path is not None:
+        config.report_path.parent.mkdir(parents=True, exist_ok=True)
+        config.report_path.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"report written to {config.report_path}", flush=True)
+    return 0

@@ -1,0 +1,134 @@
+"""Child processes of the embedded supervisor: start, wait for readiness, watch, restart."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    restart: bool = True
+    ready_timeout_s: float = 60.0
+    proc: asyncio.subprocess.Process | None = None
+    restarts: int = 0
+    exits: list[tuple[float, int]] = field(default_factory=list)
+    finished: bool = False  # exited 0 on its own (e.g. the plant after --duration)
+    recovery_s: list[float] = field(default_factory=list)
+
+
+class ChildError(RuntimeError):
+    pass
+
+
+def python_module(module: str, *args: str) -> list[str]:
+    return [sys.executable, "-u", "-m", module, *args]
+
+
+class Children:
+    """Starts children, pipes their output to a log, restarts those that die (unless stopping)."""
+
+    def __init__(self, log_dir: Path | None = None, echo: bool = False) -> None:
+        self.children: dict[str, Child] = {}
+        self.stopping = False
+        self.log_dir = log_dir
+        self.echo = echo
+        self._tasks: list[asyncio.Task[None]] = []
+        self.on_exit: list[object] = []
+
+    async def start(self, child: Child) -> None:
+        self.children[child.name] = child
+        await self._spawn(child)
+
+    async def _spawn(self, child: Child) -> None:
+        child.proc = await asyncio.create_subprocess_exec(
+            *child.argv,
+            stdin=asyncio.subprocess.DEVNULL,
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.STDOUT,
+            start_new_session=True,
+        )
+        ready = asyncio.get_running_loop().create_future()
+        self._tasks.append(asyncio.create_task(self._pump(child, child.proc, ready)))
+        try:
+            await asyncio.wait_for(asyncio.shield(ready), child.ready_timeout_s)
+        except TimeoutError:
+            raise ChildError(
+                f"{child.name} did not report ready within {child.ready_timeout_s} s: see its log"
+            ) from None
+        if ready.result() is False:
+            raise ChildError(
+                f"{child.name} exited before it was ready (exit code {child.proc.returncode}): "
+                f"see {self._log_path(child)}"
+            )
+
+    def _log_path(self, child: Child) -> Path | None:
+        return None if self.log_dir is None else self.log_dir / f"{child.name}.log"
+
+    async def _pump(self, child: Child, proc: asyncio.subprocess.Process, ready: asyncio.Future[bool]) -> None:
+        path = self._log_path(child)
+        log = open(path, "a") if path is not None else None  # noqa: SIM115 (lives as long as the pump)
+        try:
+            assert proc.stdout is not None
+            async for raw in proc.stdout:
+                line = raw.decode(errors="replace").rstrip()
+                if log:
+                    log.write(line + "\n")
+                    log.flush()
+                if self.echo:
+                    print(f"[{child.name}] {line}", flush=True)
+                if not ready.done() and " ready" in line:
+                    ready.set_result(True)
+            code = await proc.wait()
+        finally:
+            if log:
+                log.close()
+        if not ready.done():
+            ready.set_result(False)
+            return
+        child.exits.append((time.monotonic(), code))
+        if code == 0 and not self.stopping:
+            child.finished = True
+        if self.stopping or not child.restart or code == 0:
+            return
+        died = time.monotonic()
+        child.restarts += 1
+        msg = f"supervisor: {child.name} exited with code {code}; restarting (restart {child.restarts})"
+        print(msg, flush=True)
+        await asyncio.sleep(0.2)
+        try:
+            await self._spawn(child)
+            child.recovery_s.append(time.monotonic() - died)
+        except ChildError as exc:
+            print(f"supervisor: restart of {child.name} failed: {exc}", flush=True)
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
+        proc = self.children[name].proc
+        if proc is not None and proc.returncode is None:
+            proc.send_signal(sig)
+
+    async def stop_all(self, order: list[str], timeout_s: float = 5.0) -> None:
+        self.stopping = True
+        for name in order:
+            child = self.children.get(name)
+            if child is None or child.proc is None or child.proc.returncode is not None:
+                continue
+            with contextlib.suppress(ProcessLookupError):
+                child.proc.send_signal(signal.SIGTERM)
+            try:
+                await asyncio.wait_for(child.proc.wait(), timeout_s)
+            except TimeoutError:
+                print(f"supervisor: {name} ignored SIGTERM for {timeout_s} s; killing it", flush=True)
+                with contextlib.suppress(ProcessLookupError):
+                    child.proc.kill()
+                await child.proc.wait()
+        for task in self._tasks:
+            task.cancel()
+        await asyncio.gather(*self._tasks, return_exceptions=True)
