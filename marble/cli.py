@@ -122,5 +122,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # run as the imported module, so the registry above is the one commands.py fills
+    from marble.cli import main as imported_main
+
+    sys.exit(imported_main())

@@ -22,6 +22,11 @@ def state(robot: str) -> str:
     return f"{ROOT}/{robot}/state"
 
 
+def observe(robot: str) -> str:
+    """A decimated copy of the state stream (~100 Hz) for observers, so only the axes wake at the axis rate."""
+    return f"{ROOT}/{robot}/observe"
+
+
 def effort(robot: str, axis: int | str) -> str:
     return f"{ROOT}/{robot}/effort/{axis}"
 
@@ -61,7 +66,9 @@ TABLE: tuple[KeyInfo, ...] = (
             ">= 50 Hz, time-to-live ttl_s"),
     KeyInfo(task("<robot>"), T.TaskCommand, "any client (`marble send task`)", "supervisor, dashboard",
             "on demand"),
-    KeyInfo(state("<robot>"), T.PlantState, "plant", "axis workers, supervisor, dashboard", "axis rate (1 kHz)"),
+    KeyInfo(state("<robot>"), T.PlantState, "plant", "axis workers", "axis rate (1 kHz)"),
+    KeyInfo(observe("<robot>"), T.PlantState, "plant", "supervisor, perception, dashboard, tools",
+            "every 10th state at 1 kHz (~100 Hz)"),
     KeyInfo(effort("<robot>", "<axis>"), T.AxisEffort, "axis worker <axis> (0, 1, 2)", "plant",
             "axis rate, one per state"),
     KeyInfo(invaders("<robot>"), T.Invaders, "perception", "supervisor, dashboard", "~30 Hz"),

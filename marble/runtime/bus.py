@@ -87,9 +87,11 @@ class Bus(Protocol):
         batching), highest priority, dropped rather than queued under congestion."""
         ...
 
-    def subscribe(self, key_expr: str, callback: SampleCallback) -> Subscription:
+    def subscribe(self, key_expr: str, callback: SampleCallback, *, realtime: bool = False) -> Subscription:
         """Call `callback(sample)` on the bus's thread for each sample whose key matches `key_expr`.
-        An exception in the callback is logged and counted, never propagated to the bus."""
+        An exception in the callback is logged and counted, never propagated to the bus.
+        `realtime=True`: run the callback on the network thread itself (no hand-over to a callback thread:
+        one thread wake less per message); only for callbacks that take microseconds."""
         ...
 
     def declare_token(self, key: str) -> Subscription:

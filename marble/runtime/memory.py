@@ -254,7 +254,7 @@ class MemoryBus:
         parse_key_expr(key, concrete=True)
         return self._track(MemoryPublisher(self, key, realtime))
 
-    def subscribe(self, key_expr: str, callback: SampleCallback) -> _MemSubscription:
+    def subscribe(self, key_expr: str, callback: SampleCallback, *, realtime: bool = False) -> _MemSubscription:
         sub = self._track(_MemSubscription(self.network, self, parse_key_expr(key_expr), callback))
         self.network._add_subscription(sub)
         return sub

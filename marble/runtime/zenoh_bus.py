@@ -83,8 +83,8 @@ class _CallbackDeclared(_Declared):
         self._thread_id: int | None = None
         self._handle: Any = None
 
-    def _handler(self, on_item: Any) -> zenoh.handlers.Callback[Any]:
-        return zenoh.handlers.Callback(on_item, self._dropped.set)
+    def _handler(self, on_item: Any, indirect: bool = True) -> zenoh.handlers.Callback[Any]:
+        return zenoh.handlers.Callback(on_item, self._dropped.set, indirect=indirect)
 
     def _undeclare(self) -> None:
         self._handle.undeclare()
@@ -93,11 +93,11 @@ class _CallbackDeclared(_Declared):
 
 
 class ZenohSubscription(_CallbackDeclared):
-    def __init__(self, bus: ZenohBus, key_expr: str, callback: SampleCallback) -> None:
+    def __init__(self, bus: ZenohBus, key_expr: str, callback: SampleCallback, realtime: bool = False) -> None:
         super().__init__(bus)
         self.key_expr = key_expr
         self._callback = callback
-        self._handle = bus.session.declare_subscriber(key_expr, self._handler(self._on_sample))
+        self._handle = bus.session.declare_subscriber(key_expr, self._handler(self._on_sample, not realtime))
 
     def _on_sample(self, zs: zenoh.Sample) -> None:
         self._thread_id = threading.get_ident()
@@ -199,9 +199,9 @@ class ZenohBus:
         validate_key_expr(key, concrete=True)
         return self._track(lambda: ZenohPublisher(self, key, realtime))
 
-    def subscribe(self, key_expr: str, callback: SampleCallback) -> ZenohSubscription:
+    def subscribe(self, key_expr: str, callback: SampleCallback, *, realtime: bool = False) -> ZenohSubscription:
         validate_key_expr(key_expr)
-        return self._track(lambda: ZenohSubscription(self, key_expr, callback))
+        return self._track(lambda: ZenohSubscription(self, key_expr, callback, realtime))
 
     def declare_token(self, key: str) -> ZenohToken:
         validate_key_expr(key, concrete=True)

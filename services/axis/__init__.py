@@ -46,7 +46,7 @@ class AxisWorker:
         self._pub = shell.bus.publisher(keys.effort(shell.robot, config.axis), realtime=True)
         self._subs = [
             shell.bus.subscribe(keys.impedance(shell.robot), self.on_command),
-            shell.bus.subscribe(keys.state(shell.robot), self.on_state),
+            shell.bus.subscribe(keys.state(shell.robot), self.on_state, realtime=True),
         ]
 
     def on_command(self, sample: Sample) -> None:

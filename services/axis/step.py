@@ -9,15 +9,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
-from numpy.typing import NDArray
+import math
 
 from marble.core import arm as arm_model
-from marble.core import fields
+from marble.core import scalar
 from marble.messages import types as T
 from marble.messages.convert import to_field
-
-Arr = NDArray[np.float64]
 
 
 @dataclass(frozen=True, slots=True)
@@ -30,12 +27,12 @@ class AxisParams:
 
 @dataclass(frozen=True, slots=True)
 class ActiveCommand:
-    """An accepted impedance command, compiled once into arrays (not per tick)."""
+    """An accepted impedance command, compiled once into what a tick needs (not per tick)."""
 
     seq: int
-    field: fields.Field
-    damping: Arr  # B, N s/m
-    v0: Arr  # m/s
+    field: scalar.PointField
+    damping: tuple[float, ...]  # B row-major, N s/m
+    v0: tuple[float, float, float]  # m/s
     effort_limit: float  # this axis
     expires_at_s: float  # receiver's monotonic clock
 
@@ -44,14 +41,10 @@ def compile_command(cmd: T.ImpedanceCommand, received_at_s: float, params: AxisP
     limit = params.arm.effort_limit[params.axis]
     if cmd.effort_limit is not None:
         limit = min(limit, cmd.effort_limit[params.axis])
-    return ActiveCommand(
-        seq=cmd.seq,
-        field=to_field(cmd),
-        damping=np.asarray(cmd.damping, dtype=float),
-        v0=np.asarray(cmd.v0, dtype=float),
-        effort_limit=limit,
-        expires_at_s=received_at_s + cmd.ttl_s,
-    )
+    return ActiveCommand(seq=cmd.seq, field=scalar.PointField.of(to_field(cmd)),
+                         damping=tuple(float(v) for row in cmd.damping for v in row),
+                         v0=(float(cmd.v0[0]), float(cmd.v0[1]), float(cmd.v0[2])), effort_limit=limit,
+                         expires_at_s=received_at_s + cmd.ttl_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,26 +52,30 @@ class AxisOutput:
     tau: float  # N m or N, clamped
     holding: bool
     cmd_seq: int
-    force_world: Arr  # commanded end-point force, N (before the clamp)
+    force_world: tuple[float, float, float]  # commanded end-point force, N (before the clamp)
 
 
 def step(active: ActiveCommand | None, q: T.Vec3, qd: T.Vec3, now_s: float, params: AxisParams) -> AxisOutput:
     """One tick of one axis. ``active`` is the shell's state (the last accepted command)."""
-    qa, qda = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
-    x = arm_model.forward_kinematics(qa, params.arm)
-    v = arm_model.end_point_velocity(qa, qda)
-    valid = active is not None and now_s <= active.expires_at_s
-    if valid:
-        assert active is not None
-        force = fields.force(active.field, x) + active.damping @ (active.v0 - v)
+    x, v, jac = scalar.kinematics(q, qd, params.arm)
+    if active is not None and now_s <= active.expires_at_s:
+        valid = True
+        fx, fy, fz = scalar.force(active.field, x)
+        b = active.damping
+        ex, ey, ez = active.v0[0] - v[0], active.v0[1] - v[1], active.v0[2] - v[2]
+        force = (fx + b[0] * ex + b[1] * ey + b[2] * ez, fy + b[3] * ex + b[4] * ey + b[5] * ez,
+                 fz + b[6] * ex + b[7] * ey + b[8] * ez)
         limit, seq = active.effort_limit, active.seq
     else:
-        force = -params.hold_damping_ns_per_m * v
+        valid = False
+        c = params.hold_damping_ns_per_m
+        force = (-c * v[0], -c * v[1], -c * v[2])
         limit, seq = params.arm.effort_limit[params.axis], -1
-    tau = float(arm_model.axis_jacobian(qa, params.axis) @ force)
+    j = jac[params.axis]
+    tau = j[0] * force[0] + j[1] * force[1] + j[2] * force[2]
     if params.gravity_compensation:
-        tau += float(arm_model.gravity_effort(qa, params.arm)[params.axis])
-    if not np.isfinite(tau):  # never hand the plant a NaN: brake instead
+        tau += scalar.gravity_effort(q, params.axis, params.arm)
+    if not math.isfinite(tau):  # never hand the plant a NaN: brake instead
         tau, valid = 0.0, False
     tau = min(max(tau, -limit), limit)
     return AxisOutput(tau=tau, holding=not valid, cmd_seq=seq, force_world=force)

@@ -1,6 +1,6 @@
 """Perception stub: invaders that move unpredictably (to the arm), published at ~30 Hz of simulated time.
 
-Reads ``marble/<robot>/state`` (for the simulated clock, so lockstep runs replay the same motion); writes
+Reads ``marble/<robot>/observe`` (for the simulated clock, so lockstep runs replay the same motion); writes
 ``marble/<robot>/invaders`` (Invaders) and ``marble/<robot>/health/perception``; liveliness token
 ``marble/<robot>/alive/perception``.
 """
@@ -48,22 +48,23 @@ def run(config: PerceptionConfig, shell: ServiceShell, stop: threading.Event) ->
     if config.n_random is not None:
         scenario = scenarios.Scenario(**{**scenario.__dict__, "n_random": config.n_random})
     latest: Latest[Sample] = Latest()
-    sub = shell.bus.subscribe(keys.state(shell.robot), latest)
+    sub = shell.bus.subscribe(keys.observe(shell.robot), latest)
     pub = shell.bus.publisher(keys.invaders(shell.robot))
     decoder = msgspec.msgpack.Decoder(T.PlantState)
     period = 1.0 / config.rate_hz
     last_t, seq = -1.0, 0
     try:
         while not stop.is_set():
-            sample = latest.get()
-            t_sim = 0.0
+            sample = latest.wait(period)  # wakes with the observed state (~100 Hz), or idles at the rate
+            t_sim = last_t if sample is None else None
             if sample is not None:
                 with contextlib.suppress(msgspec.MsgspecError):
                     t_sim = decoder.decode(sample.payload).t_s
-            if sample is None or t_sim >= last_t + period or t_sim < last_t:
-                pub.put(encode(invaders_message(scenario, t_sim, seq, time.time())))
+            if t_sim is None:
+                continue
+            if seq == 0 or t_sim >= last_t + period or t_sim < last_t:
+                pub.put(encode(invaders_message(scenario, max(t_sim, 0.0), seq, time.time())))
                 last_t, seq = t_sim, seq + 1
-            stop.wait(0.005 if sample is not None else period)
     finally:
         sub.close()
 

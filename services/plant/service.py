@@ -1,6 +1,7 @@
 """Plant service: the Exudyn arm stepped exactly one axis period at a time.
 
-Writes ``marble/<robot>/state`` (PlantState, once per period), ``marble/<robot>/deadline`` (DeadlineReport,
+Writes ``marble/<robot>/state`` (PlantState, once per period), ``marble/<robot>/observe`` (every 10th state at
+1 kHz, for observers), ``marble/<robot>/deadline`` (DeadlineReport,
 ~10 Hz), ``marble/<robot>/health/plant``; reads ``marble/<robot>/effort/*`` (AxisEffort). Liveliness token
 ``marble/<robot>/alive/plant``.
 
@@ -48,6 +49,7 @@ class PlantConfig:
     guard_fraction: float = 0.1  # of the period, kept after the deadline for stepping and publishing
     lockstep_timeout_s: float = 0.5  # lockstep: an axis silent this long is a miss
     warmup_timeout_s: float = 30.0  # wait this long for the first answer of every axis
+    observe_rate_hz: float = 100.0  # decimated state for observers on marble/<robot>/observe
 
 
 class EffortGather:
@@ -116,8 +118,9 @@ class PlantLoop:
         self.rng = np.random.default_rng(config.noise_seed)
         robot = shell.robot
         self._state_pub = shell.bus.publisher(keys.state(robot), realtime=True)
+        self._observe_pub = shell.bus.publisher(keys.observe(robot))
         self._deadline_pub = shell.bus.publisher(keys.deadline(robot))
-        self._sub = shell.bus.subscribe(keys.effort(robot, "*"), self.gather)
+        self._sub = shell.bus.subscribe(keys.effort(robot, "*"), self.gather, realtime=True)
         self.last_tau = [0.0, 0.0, 0.0]
         self.cmd_seq = -1
         self.f_ext = (0.0, 0.0, 0.0)
@@ -125,7 +128,7 @@ class PlantLoop:
         self.failed: BaseException | None = None
         self.phase = "warming up"
 
-    def _publish_state(self, seq: int) -> float:
+    def _publish_state(self, seq: int, observe: bool = True) -> float:
         p = self.plant
         msg = T.PlantState(
             seq=seq,
@@ -139,8 +142,11 @@ class PlantLoop:
             f_ext=self.f_ext,  # type: ignore[arg-type]
             cmd_seq=self.cmd_seq,
         )
+        payload = encode(msg)
         t = time.perf_counter()
-        self._state_pub.put(encode(msg))
+        self._state_pub.put(payload)
+        if observe:
+            self._observe_pub.put(payload)
         return t
 
     def warm_up(self, stop: threading.Event) -> bool:
@@ -182,6 +188,7 @@ class PlantLoop:
             self.phase = "warm-up timed out: running with brakes on silent axes"
         self.phase = "running"
         reports_every = max(1, round(cfg.rate_hz / 10))
+        observe_every = max(1, round(cfg.rate_hz / cfg.observe_rate_hz))
         n_total = None if cfg.duration_s is None else round(cfg.duration_s * cfg.rate_hz)
         guard = cfg.guard_fraction * h
         t0 = time.perf_counter()
@@ -191,7 +198,7 @@ class PlantLoop:
             tick = t0 + k * h
             overrun = cfg.clock == "realtime" and time.perf_counter() > tick + 0.5 * h
             self.gather.expect(k)
-            t_pub = self._publish_state(k)
+            t_pub = self._publish_state(k, observe=k % observe_every == 0)
             if cfg.clock == "realtime":
                 self.gather.wait(tick + h - guard - time.perf_counter())
             else:

@@ -1,6 +1,6 @@
 """Supervisor (asyncio, one task group): tasks -> impedance commands, process supervision, safe mode, report.
 
-Reads ``marble/<robot>/state``, ``.../invaders``, ``.../deadline``, ``.../command/task`` (TaskCommand from any
+Reads ``marble/<robot>/observe``, ``.../invaders``, ``.../deadline``, ``.../command/task`` (TaskCommand from any
 client), liveliness ``marble/<robot>/alive/*``; writes ``marble/<robot>/command/impedance`` (ImpedanceCommand,
 re-published every 20 ms of simulated time with a time-to-live), ``.../health/supervisor``, ``.../error``.
 
@@ -73,7 +73,7 @@ class Supervisor:
         self._cmd_pub = bus.publisher(keys.impedance(robot))
         self.tasks_in: BoundedQueue[Sample] = BoundedQueue(64)
         self._subs = [
-            bus.subscribe(keys.state(robot), self.monitor.on_state),
+            bus.subscribe(keys.observe(robot), self.monitor.on_state),
             bus.subscribe(keys.invaders(robot), self.monitor.on_invaders),
             bus.subscribe(keys.deadline(robot), self.monitor.on_deadline),
             bus.subscribe(keys.task(robot), self.tasks_in),
@@ -241,9 +241,10 @@ def service_children(config: SupervisorConfig) -> list[Child]:
     perception = ["--scenario", config.scenario]
     if config.invaders is not None:
         perception += ["--invaders", str(config.invaders)]
-    children = [Child(f"axis{i}", python_module("services.axis", "--axis", str(i), *common)) for i in range(3)]
+    rt = ["--rt-priority", str(config.common.realtime_priority)] if config.common.realtime_priority > 0 else []
+    children = [Child(f"axis{i}", python_module("services.axis", "--axis", str(i), *rt, *common)) for i in range(3)]
     children.append(Child("perception", python_module("services.perception", *perception, *common)))
-    children.append(Child("plant", python_module("services.plant", *plant, *common), restart=True))
+    children.append(Child("plant", python_module("services.plant", *plant, *rt, *common), restart=True))
     if config.dashboard:
         dash = ["--rrd", str(config.rrd_path)] if config.rrd_path else []
         children.append(Child("dashboard", python_module("services.dashboard", *dash, *common)))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import importlib.util
 from pathlib import Path
 
@@ -60,7 +61,9 @@ def add_supervisor_arguments(parser: argparse.ArgumentParser, *, embedded: bool)
                 metavar="PATH",
                 help="also record the session to PATH (open later with `rerun PATH`)",
             )
-    add_common_arguments(parser)
+    add_common_arguments(parser, realtime=embedded)
+    if embedded:  # the embedded system asks for SCHED_FIFO for the plant and the axes; it falls back without it
+        parser.set_defaults(rt_priority=int(os.environ.get("MARBLE_RT_PRIORITY", "50")))
 
 
 def config_from_args(args: argparse.Namespace, *, embedded: bool) -> SupervisorConfig:

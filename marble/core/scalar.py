@@ -1,0 +1,109 @@
+"""The same laws as :mod:`marble.core.fields` and :mod:`marble.core.arm`, for ONE point, in plain floats.
+
+This is the axis workers' hot path: for 3-vectors numpy's per-call overhead (~1 us a call) dominates, and a
+tick needs a few dozen of them. Tests check every function here against the vectorised reference. For many
+components (``VECTOR_THRESHOLD`` and more) the vectorised :func:`marble.core.fields.force` is faster.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from marble.core import fields
+from marble.core.arm import ArmParams
+
+VECTOR_THRESHOLD = 24
+Vec = tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class PointField:
+    """A :class:`~marble.core.fields.Field` unpacked into tuples for scalar evaluation."""
+
+    springs: tuple[tuple[tuple[float, ...], Vec], ...]  # (K row-major 9, x0)
+    valleys: tuple[tuple[float, float, float, float, float], ...]  # cx, cy, cz, k, fmax
+    hills: tuple[tuple[float, float, float, float, float], ...]  # cx, cy, cz, h, R^2
+    walls: tuple[tuple[float, float, float, float, float], ...]  # nx, ny, nz, offset, k
+    uniform: Vec
+    n_components: int
+    vector: fields.Field  # the reference, used when there are many components
+
+    @staticmethod
+    def of(f: fields.Field) -> PointField:
+        u = f.uniform_force.sum(axis=0) if len(f.uniform_force) else (0.0, 0.0, 0.0)
+        n = len(f.spring_k) + len(f.valley_k) + len(f.hill_height) + len(f.wall_k) + len(f.uniform_force)
+        return PointField(
+            springs=tuple((tuple(float(v) for v in k.ravel()), _v(x0)) for k, x0 in zip(f.spring_k, f.spring_x0,
+                                                                                            strict=True)),
+            valleys=tuple((*_v(c), float(k), float(fm)) for c, k, fm in zip(f.valley_centre, f.valley_k,
+                                                                              f.valley_fmax, strict=True)),
+            hills=tuple((*_v(c), float(h), float(r) ** 2) for c, h, r in zip(f.hill_centre, f.hill_height,
+                                                                               f.hill_range, strict=True)),
+            walls=tuple((*_v(nrm), float(o), float(k)) for nrm, o, k in zip(f.wall_normal, f.wall_offset, f.wall_k,
+                                                                             strict=True)),
+            uniform=_v(u), n_components=n, vector=f)
+
+
+def _v(a: object) -> Vec:
+    x, y, z = a  # type: ignore[misc]
+    return (float(x), float(y), float(z))
+
+
+def force(pf: PointField, x: Vec) -> Vec:
+    """``-grad phi_total(x)`` (N): equals :func:`marble.core.fields.force` at one point."""
+    if pf.n_components >= VECTOR_THRESHOLD:
+        f = fields.force(pf.vector, x)  # type: ignore[arg-type]
+        return (float(f[0]), float(f[1]), float(f[2]))
+    px, py, pz = x
+    fx, fy, fz = pf.uniform
+    for k, (x0, y0, z0) in pf.springs:
+        ex, ey, ez = px - x0, py - y0, pz - z0
+        fx -= k[0] * ex + k[1] * ey + k[2] * ez
+        fy -= k[3] * ex + k[4] * ey + k[5] * ez
+        fz -= k[6] * ex + k[7] * ey + k[8] * ez
+    for cx, cy, cz, k, fm in pf.valleys:
+        dx, dy, dz = px - cx, py - cy, pz - cz
+        s = k / math.sqrt(1.0 + (dx * dx + dy * dy + dz * dz) * (k / fm) ** 2)
+        fx -= s * dx
+        fy -= s * dy
+        fz -= s * dz
+    for cx, cy, cz, h, r2 in pf.hills:
+        dx, dy, dz = px - cx, py - cy, pz - cz
+        u = 1.0 - (dx * dx + dy * dy + dz * dz) / r2
+        if u > 0.0:  # exactly zero at and beyond the range
+            s = 6.0 * h * u * u / r2
+            fx += s * dx
+            fy += s * dy
+            fz += s * dz
+    for nx, ny, nz, off, k in pf.walls:
+        pen = off - (nx * px + ny * py + nz * pz)
+        if pen > 0.0:
+            fx += k * pen * nx
+            fy += k * pen * ny
+            fz += k * pen * nz
+    return (fx, fy, fz)
+
+
+def kinematics(q: Vec, qd: Vec, arm: ArmParams) -> tuple[Vec, Vec, tuple[Vec, Vec, Vec]]:
+    """End-point position, velocity and the three Jacobian columns ``J_i`` (see :mod:`marble.core.arm`)."""
+    theta, phi, r = q
+    ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(phi), math.sin(phi)
+    j0 = (-r * cp * st, r * cp * ct, 0.0)
+    j1 = (-r * sp * ct, -r * sp * st, r * cp)
+    j2 = (cp * ct, cp * st, sp)
+    x = (r * cp * ct, r * cp * st, arm.shoulder_height_m + r * sp)
+    a, b, c = qd
+    v = (j0[0] * a + j1[0] * b + j2[0] * c, j0[1] * a + j1[1] * b + j2[1] * c, j1[2] * b + j2[2] * c)
+    return x, v, (j0, j1, j2)
+
+
+def gravity_effort(q: Vec, axis: int, arm: ArmParams) -> float:
+    """Component ``axis`` of :func:`marble.core.arm.gravity_effort`."""
+    if axis == 0:
+        return 0.0
+    phi, r = q[1], q[2]
+    g = arm.gravity_mps2
+    if axis == 1:
+        return g * math.cos(phi) * (arm.boom_mass_kg * arm.boom_com_m + arm.slide_mass_kg * r)
+    return g * math.sin(phi) * arm.slide_mass_kg

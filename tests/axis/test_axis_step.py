@@ -1,0 +1,65 @@
+"""One axis worker's step: tau_i = J_i(q) . F + g_i(q), holding after the time-to-live, limits, no NaN."""
+
+import math
+
+import numpy as np
+
+from marble.core import arm as A
+from marble.core import fields as F
+from marble.messages import types as T
+from services.axis.step import AxisParams, compile_command, step
+
+Q = (0.2, 0.35, 0.65)
+QD = (0.1, -0.2, 0.05)
+
+
+def command(**kw) -> T.ImpedanceCommand:
+    base = dict(seq=7, stamp_s=0.0, ttl_s=0.1, x0=(0.5, 0.1, 0.8),
+                stiffness=((100.0, 0.0, 0.0), (0.0, 120.0, 0.0), (0.0, 0.0, 80.0)),
+                damping=((20.0, 0.0, 0.0), (0.0, 20.0, 0.0), (0.0, 0.0, 20.0)),
+                fields=[T.Valley(centre=(0.6, 0.0, 0.7), k=300.0, fmax=15.0),
+                        T.Hill(centre=(0.45, 0.05, 0.7), height=5.0, range=0.25)])
+    base.update(kw)
+    return T.ImpedanceCommand(**base)
+
+
+def reference_force(cmd: T.ImpedanceCommand, q, qd) -> np.ndarray:
+    x = A.forward_kinematics(np.array(q))
+    v = A.end_point_velocity(np.array(q), np.array(qd))
+    f = (F.spring(np.array(cmd.stiffness), np.array(cmd.x0)) + F.valley(np.array([0.6, 0.0, 0.7]), 300.0, 15.0)
+         + F.hill(np.array([0.45, 0.05, 0.7]), 5.0, 0.25))
+    return F.impedance_force(f, np.array(cmd.damping), np.zeros(3), x, v)
+
+
+def test_three_axis_efforts_together_put_the_commanded_force_on_the_end_point():
+    cmd = command()
+    tau = [step(compile_command(cmd, 0.0, AxisParams(axis=i)), Q, QD, 0.05, AxisParams(axis=i)).tau for i in range(3)]
+    expected = A.joint_efforts(np.array(Q), reference_force(cmd, Q, QD)) + A.gravity_effort(np.array(Q))
+    np.testing.assert_allclose(tau, expected, rtol=1e-10, err_msg="tau = J^T F + g(q), axis by axis")
+
+
+def test_a_command_past_its_time_to_live_makes_the_axis_hold_with_damping_only():
+    p = AxisParams(axis=2)
+    active = compile_command(command(ttl_s=0.1), received_at_s=10.0, params=p)
+    live = step(active, Q, QD, 10.05, p)
+    expired = step(active, Q, QD, 10.11, p)
+    assert not live.holding and live.cmd_seq == 7
+    assert expired.holding and expired.cmd_seq == -1, "after ttl the command stops counting"
+    v = A.end_point_velocity(np.array(Q), np.array(QD))
+    hold = A.axis_jacobian(np.array(Q), 2) @ (-p.hold_damping_ns_per_m * v) + A.gravity_effort(np.array(Q))[2]
+    assert math.isclose(expired.tau, hold, rel_tol=1e-12), "holding = damping only + gravity compensation"
+    assert step(None, Q, (0.0, 0.0, 0.0), 0.0, p).tau == A.gravity_effort(np.array(Q))[2], "at rest it just holds"
+
+
+def test_effort_is_clamped_to_the_command_and_arm_limits():
+    p = AxisParams(axis=1)
+    stiff = command(stiffness=((5000.0, 0, 0), (0, 5000.0, 0), (0, 0, 5000.0)), x0=(0.0, 0.0, 2.0),
+                    effort_limit=(10.0, 12.5, 10.0))
+    out = step(compile_command(stiff, 0.0, p), Q, QD, 0.0, p)
+    assert out.tau == 12.5, f"clamped to the command's limit, got {out.tau}"
+
+
+def test_a_non_finite_state_never_produces_a_non_finite_effort():
+    p = AxisParams(axis=0)
+    out = step(compile_command(command(), 0.0, p), (float("nan"), 0.3, 0.6), QD, 0.0, p)
+    assert math.isfinite(out.tau) and out.holding

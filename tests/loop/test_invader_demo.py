@@ -1,0 +1,57 @@
+"""The paper's Fig. 5 as separate processes over real zenoh: targets reached, invaders avoided, speed bounded."""
+
+import signal
+import time
+
+import psutil
+import pytest
+
+pytestmark = pytest.mark.integration
+
+REPORT_KEYS = {"duration_s", "rate_hz", "cycles", "deadline_misses", "miss_rate", "cycle_latency_us",
+               "min_clearance_m", "collisions", "targets_reached", "max_speed_mps", "speed_bound_mps",
+               "safe_stops", "restarts", "rejected_messages"}
+
+
+def test_lockstep_invader_scenario_reaches_every_target_without_collision_below_the_energy_bound(marble_up):
+    r, out = marble_up("--clock", "lockstep", "--until-done", "--duration", "60", timeout=115)
+    assert r["targets_reached"] == r["targets_total"] == 5, f"every target acquired:\n{out}"
+    assert r["collisions"] == 0, f"the end-point never entered an invader:\n{out}"
+    assert r["min_clearance_m"] is not None and r["min_clearance_m"] > 0.0, out
+    assert r["max_speed_mps"] > 0.05, "the arm actually moved"
+    assert r["max_speed_mps"] < r["speed_bound_mps"], "kinetic + potential energy never grows: speed stays bounded"
+    assert r["speed_bound_violations"] == 0, "every state's speed is below the bound of the command in force"
+    assert r["deadline_misses"] == {"axis0": 0, "axis1": 0, "axis2": 0}, "lockstep waits for every effort"
+
+
+def test_realtime_run_at_1khz_produces_a_complete_report(marble_up):
+    r, out = marble_up("--duration", "10", "--rate", "1000")
+    assert REPORT_KEYS <= set(r), f"missing {REPORT_KEYS - set(r)}"
+    assert r["cycles"] == 10000, "exactly one plant step per period for 10 simulated seconds"
+    assert set(r["cycle_latency_us"]) == {"p50", "p99", "p999", "max"}
+    assert 0 < r["cycle_latency_us"]["p50"] <= r["cycle_latency_us"]["p99"] <= r["cycle_latency_us"]["max"]
+    assert 0.0 <= r["miss_rate"] <= 1.0 and r["clock"] == "realtime"
+    assert "targets reached" in out and "cycle latency" in out, "a readable summary is printed"
+
+
+def test_killed_axis_worker_is_restarted_while_the_plant_brakes_that_axis(marble_up):
+    def kill_axis1(proc):
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            kids = psutil.Process(proc.pid).children(recursive=True)
+            axis = [k for k in kids if "services.axis" in " ".join(k.cmdline()) and "1" in k.cmdline()[-8:]
+                    and "--axis" in k.cmdline() and k.cmdline()[k.cmdline().index("--axis") + 1] == "1"]
+            plant_up = any("services.plant" in " ".join(k.cmdline()) for k in kids)
+            if axis and plant_up:
+                time.sleep(4.0)  # mid-run
+                axis[0].send_signal(signal.SIGKILL)
+                return
+            time.sleep(0.2)
+        raise AssertionError("axis1 never started")
+
+    r, out = marble_up("--duration", "14", popen_hook=kill_axis1)
+    assert r["restarts_by_service"].get("axis1", 0) >= 1, f"the supervisor restarted axis1:\n{out}"
+    assert r["braked_periods"]["axis1"] > 0, "the plant fell back to braking the silent axis"
+    assert r["deadline_misses"]["axis1"] > r["deadline_misses"]["axis0"], "the misses are on the killed axis"
+    assert r["cycles"] == 14000, "the loop kept running through the fault"
+    assert r["recovery_s"] and r["recovery_s"][0] < 10.0, "restart measured and reported"

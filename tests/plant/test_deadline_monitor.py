@@ -1,0 +1,26 @@
+"""Deadline monitoring: a missing effort is reused once, then the axis is braked; latencies are reported."""
+
+from services.plant.deadline import DeadlineMonitor
+
+
+def test_a_missing_effort_is_reused_once_then_the_axis_is_braked_until_it_answers():
+    m = DeadlineMonitor(reuse=1)
+    assert m.close_cycle([True, True, True], 300.0, False) == ["effort"] * 3
+    assert m.close_cycle([True, False, True], None, False) == ["effort", "reuse", "effort"]
+    assert m.close_cycle([True, False, True], None, False) == ["effort", "brake", "effort"]
+    assert m.close_cycle([True, False, True], None, False)[1] == "brake"
+    assert m.close_cycle([True, True, True], 310.0, False)[1] == "effort", "an answer ends the brake"
+    assert m.missed == [0, 3, 0] and m.brake == [0, 2, 0] and m.cycles_missed == 3 and m.cycles == 5
+    assert abs(m.miss_rate - 0.6) < 1e-12
+
+
+def test_report_counts_late_separately_and_gives_latency_percentiles():
+    m = DeadlineMonitor(window=100)
+    for i in range(1000):
+        m.close_cycle([True, True, i % 100 != 0], float(200 + i % 100), i == 5)
+    m.count_late(2)
+    r = m.report(stamp_s=1.0, t_s=1.0, rate_hz=1000.0, clock="realtime")
+    assert r.cycles == 1000 and r.overruns == 1 and r.on_time == (1000, 1000, 990)
+    assert r.late == (0, 0, 1) and r.missing == (0, 0, 9), "late efforts are not counted as never-arrived"
+    assert 240 <= r.latency_us.p50 <= 260 and r.latency_us.max == 299.0, r.latency_us
+    assert 245 <= r.latency_total_us.p50 <= 255 and r.latency_total_us.max >= 299.0, r.latency_total_us
