@@ -52,15 +52,9 @@ def add_supervisor_arguments(parser: argparse.ArgumentParser, *, embedded: bool)
             metavar="DIR",
             help="each service's output goes to DIR/<service>.log (default: %(default)s)",
         )
-        if dashboard_available():
-            parser.add_argument("--no-dashboard", action="store_true", help="do not start the Rerun dashboard")
-            parser.add_argument(
-                "--rrd",
-                type=Path,
-                default=None,
-                metavar="PATH",
-                help="also record the session to PATH (open later with `rerun PATH`)",
-            )
+        parser.add_argument("--no-dashboard", action="store_true", help="do not start the Rerun dashboard")
+        parser.add_argument("--rrd", type=Path, default=None, metavar="PATH",
+                            help="also record the session to PATH (open later with `rerun PATH`)")
     add_common_arguments(parser, realtime=embedded)
     if embedded:  # the embedded system asks for SCHED_FIFO for the plant and the axes; it falls back without it
         parser.set_defaults(rt_priority=int(os.environ.get("MARBLE_RT_PRIORITY", "50")))
