@@ -17,10 +17,13 @@ def cmd_up(args: argparse.Namespace, _: argparse.ArgumentParser) -> int:
 def register_up(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     from services.supervisor.cli import add_supervisor_arguments
 
-    up = sub.add_parser("up", help="start everything locally and run a scenario (the invader demo)",
-                        description="Starts a zenoh router, the Exudyn plant, three axis workers, the perception "
-                                    "stub and the supervisor as local processes, runs the scenario until Ctrl-C "
-                                    "or --duration, and prints a summary.")
+    up = sub.add_parser(
+        "up",
+        help="start everything locally and run a scenario (the invader demo)",
+        description="Starts a zenoh router, the Exudyn plant, three axis workers, the perception "
+        "stub and the supervisor as local processes, runs the scenario until Ctrl-C "
+        "or --duration, and prints a summary.",
+    )
     add_supervisor_arguments(up, embedded=True)
     up.set_defaults(handler=cmd_up)
 
@@ -31,10 +34,13 @@ cli._EXTRA_COMMANDS.append(register_up)
 def register_status(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     from marble.runtime.config import add_bus_arguments
 
-    st = sub.add_parser("status", help="show the live services of a robot and their deadline figures",
-                        description="Joins the bus (as a client of the router by default), listens for --wait "
-                                    "seconds and prints liveliness, health and deadline figures. Exit code 1 if "
-                                    "no service is alive.")
+    st = sub.add_parser(
+        "status",
+        help="show the live services of a robot and their deadline figures",
+        description="Joins the bus (as a client of the router by default), listens for --wait "
+        "seconds and prints liveliness, health and deadline figures. Exit code 1 if "
+        "no service is alive.",
+    )
     st.add_argument("--robot", default="arm1", help="robot name (default: %(default)s)")
     st.add_argument("--wait", type=float, default=1.5, help="seconds to listen (default: %(default)s)")
     st.add_argument("--json", action="store_true", help="print JSON")

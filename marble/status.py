@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import time
 
@@ -31,16 +32,15 @@ def collect(args: argparse.Namespace) -> dict[str, object]:
             pass
 
     def on_deadline(s: Sample) -> None:
-        try:
+        with contextlib.suppress(msgspec.MsgspecError):
             deadline.append(d_dec.decode(s.payload))
-        except msgspec.MsgspecError:
-            pass
 
     try:
-        subs = [bus.watch_liveliness(keys.alive(args.robot, "*"),
-                                     lambda k, a: alive.__setitem__(k.rsplit("/", 1)[-1], a)),
-                bus.subscribe(keys.health(args.robot, "*"), on_health),
-                bus.subscribe(keys.deadline(args.robot), on_deadline)]
+        subs = [
+            bus.watch_liveliness(keys.alive(args.robot, "*"), lambda k, a: alive.__setitem__(k.rsplit("/", 1)[-1], a)),
+            bus.subscribe(keys.health(args.robot, "*"), on_health),
+            bus.subscribe(keys.deadline(args.robot), on_deadline),
+        ]
         time.sleep(args.wait)
         for s in subs:
             s.close()
@@ -68,16 +68,20 @@ def render(data: dict[str, object]) -> str:
         if h is None:
             lines.append(f"  {name:<11} {live}  (no health message yet)")
         else:
-            lines.append(f"  {name:<11} {live}  {h['status']:<9} {h['detail'][:70]}  "
-                         f"cmd {h['cmd_seq']} task {h['task_seq']} rejected {h['rejected']}")
+            lines.append(
+                f"  {name:<11} {live}  {h['status']:<9} {h['detail'][:70]}  "
+                f"cmd {h['cmd_seq']} task {h['task_seq']} rejected {h['rejected']}"
+            )
     dl = data["deadline"]
     if isinstance(dl, dict):
         cycles = max(1, dl["cycles"])
         lat = dl["latency_us"]
-        lines.append(f"  deadlines: {dl['cycles']} cycles at {dl['rate_hz']:g} Hz ({dl['clock']}), "
-                     f"missed {dl['cycles_missed']} ({100 * dl['cycles_missed'] / cycles:.3f} %), braked {dl['brake']}, "
-                     f"latency p50 {lat['p50']:.0f} us p99 {lat['p99']:.0f} us"
-                     f"{'' if data['cycles_advancing'] else '  (NOT advancing)'}")
+        lines.append(
+            f"  deadlines: {dl['cycles']} cycles at {dl['rate_hz']:g} Hz ({dl['clock']}), "
+            f"missed {dl['cycles_missed']} ({100 * dl['cycles_missed'] / cycles:.3f} %), braked {dl['brake']}, "
+            f"latency p50 {lat['p50']:.0f} us p99 {lat['p99']:.0f} us"
+            f"{'' if data['cycles_advancing'] else '  (NOT advancing)'}"
+        )
     else:
         lines.append("  deadlines: no report (is the plant running?)")
     return "\n".join(lines)

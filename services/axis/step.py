@@ -7,9 +7,8 @@ past its time-to-live stops counting: the axis holds (damping only, gravity stil
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-
 import math
+from dataclasses import dataclass, field
 
 from marble.core import arm as arm_model
 from marble.core import scalar

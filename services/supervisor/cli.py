@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import os
 import importlib.util
+import os
 from pathlib import Path
 
 from marble.runtime.service import add_common_arguments, common_config_from_args

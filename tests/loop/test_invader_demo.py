@@ -26,7 +26,7 @@ def test_lockstep_invader_scenario_reaches_every_target_without_collision_below_
 
 def test_realtime_run_at_1khz_produces_a_complete_report(marble_up):
     r, out = marble_up("--duration", "10", "--rate", "1000")
-    assert REPORT_KEYS <= set(r), f"missing {REPORT_KEYS - set(r)}"
+    assert set(r) >= REPORT_KEYS, f"missing {REPORT_KEYS - set(r)}"
     assert r["cycles"] == 10000, "exactly one plant step per period for 10 simulated seconds"
     assert set(r["cycle_latency_us"]) == {"p50", "p99", "p999", "max"}
     assert 0 < r["cycle_latency_us"]["p50"] <= r["cycle_latency_us"]["p99"] <= r["cycle_latency_us"]["max"]
