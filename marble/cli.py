@@ -120,6 +120,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:  # bad values found past argparse: a clear message and exit code 2
         print(f"marble {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    except ConnectionError as exc:
+        print(f"marble {args.command}: cannot reach the bus: {exc}. Is marble running (marble up), and is "
+              "--connect the router's endpoint?", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":  # run as the imported module, so the registry above is the one commands.py fills

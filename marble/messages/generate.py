@@ -97,8 +97,13 @@ def all_files() -> dict[str, bytes]:
 
 def stale(out: Path = REPO_SCHEMAS) -> list[str]:
     """Names of generated files that are missing or differ from what the definitions produce."""
-    return [name for name, data in all_files().items()
-            if not (out / name).exists() or (out / name).read_bytes() != data]
+    from marble.messages import contract_doc  # it imports this module
+
+    names = [name for name, data in all_files().items()
+             if not (out / name).exists() or (out / name).read_bytes() != data]
+    if (out / "README.md").exists() and contract_doc.stale(out / "README.md"):
+        names.append("README.md")
+    return names
 
 
 def write(out: Path = REPO_SCHEMAS) -> list[str]:
@@ -107,6 +112,10 @@ def write(out: Path = REPO_SCHEMAS) -> list[str]:
         path = out / name
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(data)
+    from marble.messages import contract_doc
+
+    if (out / "README.md").exists():
+        contract_doc.update(out / "README.md")
     return changed
 
 
