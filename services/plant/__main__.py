@@ -27,9 +27,17 @@ parser.add_argument("--wall", type=floats(5), default=None, metavar="NX,NY,NZ,OF
                     help="a stiff wall: solid where n.x < offset, stiffness K N/m")
 parser.add_argument("--noise", type=float, default=0.0, help="white-noise end-point force strength S, N^2 s")
 parser.add_argument("--seed", type=int, default=0, help="noise seed")
+parser.add_argument("--noise-direction", type=floats(3), default=None, metavar="DX,DY,DZ",
+                    help="apply the noise along this world direction only (normalised; default: isotropic)")
 add_common_arguments(parser, realtime=True)
 args = parser.parse_args()
+direction = None
+if args.noise_direction is not None:
+    norm = sum(c * c for c in args.noise_direction) ** 0.5
+    if norm == 0:
+        parser.error("--noise-direction must be a non-zero vector")
+    direction = tuple(c / norm for c in args.noise_direction)
 wall = None if args.wall is None else (tuple(args.wall[:3]), args.wall[3], args.wall[4])
 sys.exit(main(PlantConfig(common=common_config_from_args(args), rate_hz=args.rate, clock=args.clock,
                           duration_s=args.duration, q0=args.q0, wall=wall, noise_strength=args.noise,
-                          noise_seed=args.seed)))
+                          noise_seed=args.seed, noise_direction=direction)))

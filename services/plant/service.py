@@ -44,6 +44,7 @@ class PlantConfig:
     wall: tuple[tuple[float, float, float], float, float] | None = None  # (normal, offset_m, stiffness_n_per_m)
     noise_strength: float = 0.0  # white-noise end-point force strength S, N^2 s (isotropic)
     noise_seed: int = 0
+    noise_direction: tuple[float, float, float] | None = None  # None: isotropic; else along this world direction
     brake_damping: tuple[float, float, float] = (8.0, 12.0, 60.0)  # N m s/rad, N m s/rad, N s/m
     reuse: int = 1  # periods a missing effort is reused before the axis is braked
     guard_fraction: float = 0.1  # of the period, kept after the deadline for stepping and publishing
@@ -209,9 +210,14 @@ class PlantLoop:
             actions = self.monitor.close_cycle([t is not None for t in arrived], latency, overrun)
             tau = self._apply(actions, arrived)
             self.cmd_seq = min(self.gather.cmd_seq)
-            if noise_sigma:
-                f = self.rng.normal(0.0, noise_sigma, 3)
-                self.f_ext = (float(f[0]), float(f[1]), float(f[2]))
+            if noise_sigma:  # white noise of strength S: a force held for one period has variance S / h
+                if cfg.noise_direction is None:
+                    f = self.rng.normal(0.0, noise_sigma, 3)
+                    self.f_ext = (float(f[0]), float(f[1]), float(f[2]))
+                else:
+                    a = float(self.rng.normal(0.0, noise_sigma))
+                    d = cfg.noise_direction
+                    self.f_ext = (a * d[0], a * d[1], a * d[2])
             self.plant.step(tau, self.f_ext)
             k += 1
             if k % reports_every == 0:

@@ -93,6 +93,7 @@ class Supervisor:
         self.last_cmd_t = -math.inf
         self.done = asyncio.Event()
         self.mode = "starting"
+        self.choice: dict[str, float] = {}  # the impedance chosen for the current task (health figures)
 
     # --- the task -> impedance policy, every 20 ms of simulated time --------------------------------------
 
@@ -219,6 +220,7 @@ class Supervisor:
         }
         if math.isfinite(self.monitor.min_clearance):
             figures["min_clearance_m"] = self.monitor.min_clearance
+        figures.update(self.choice)
         status: T.Status = "safe_stop" if self.safe_mode else ("ok" if self.monitor.state else "starting")
         return status, f"{self.mode}, target {self.target_index + 1}/{len(self.scenario.targets)}", figures
 

@@ -118,6 +118,22 @@ def hold_command(
     return cmd, command_bound(cmd, q, qd, p)
 
 
+def describe_choice(cmd: T.ImpedanceCommand, q: np.ndarray, p: PolicyParams) -> dict[str, float]:
+    """The impedance chosen, per eigen-axis of the end-point inertia (for health messages and the dashboard)."""
+    lam = arm_model.end_point_inertia(q, p.arm)
+    masses, axes = np.linalg.eigh(lam)
+    k_mat, b_mat = np.asarray(cmd.stiffness), np.asarray(cmd.damping)
+    out: dict[str, float] = {}
+    for i in range(3):
+        a = axes[:, i]
+        k, b = float(a @ k_mat @ a), float(a @ b_mat @ a)
+        out[f"axis{i}_mass_kg"] = float(masses[i])
+        out[f"axis{i}_k_n_per_m"] = k
+        out[f"axis{i}_b_ns_per_m"] = b
+        out[f"axis{i}_zeta"] = b / (2.0 * math.sqrt(k * masses[i])) if k > 0 else 0.0
+    return out
+
+
 def static_rule_damping(task: T.TaskCommand) -> float:
     assert task.admittance is not None
     if task.kind == "manipulate":
