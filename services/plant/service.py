@@ -5,9 +5,11 @@ Writes ``marble/<robot>/state`` (PlantState, once per period), ``marble/<robot>/
 ~10 Hz), ``marble/<robot>/health/plant``; reads ``marble/<robot>/effort/*`` (AxisEffort). Liveliness token
 ``marble/<robot>/alive/plant``.
 
-Per period k: publish state k, wait for the three efforts that answer it (real time: until the deadline;
-lockstep: until all are there), apply them for one period, step. A missing effort is reused once, then that
-axis is braked (joint damping, gravity held) until it answers again.
+Per period k: publish state k, gather the three efforts that answer it, apply them for one period, step. The
+last effort to arrive steps the plant right away (in the bus callback). Real time: the deadline is the next
+tick, where a cycle still open is closed with fallbacks before the next state goes out. Lockstep: the next
+state goes out as soon as the step is done. A missing effort is reused once, then that axis is braked (joint
+damping, gravity held) until it answers again.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import math
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -47,7 +50,6 @@ class PlantConfig:
     noise_direction: tuple[float, float, float] | None = None  # None: isotropic; else along this world direction
     brake_damping: tuple[float, float, float] = (8.0, 12.0, 60.0)  # N m s/rad, N m s/rad, N s/m
     reuse: int = 1  # periods a missing effort is reused before the axis is braked
-    guard_fraction: float = 0.1  # of the period, kept after the deadline for stepping and publishing
     lockstep_timeout_s: float = 0.5  # lockstep: an axis silent this long is a miss
     warmup_timeout_s: float = 30.0  # wait this long for the first answer of every axis
     observe_rate_hz: float = 100.0  # decimated state for observers on marble/<robot>/observe
@@ -66,6 +68,7 @@ class EffortGather:
         self.last_arrival = 0.0
         self.monitor = monitor
         self.rejected = 0
+        self.on_complete: Callable[[int], None] | None = None  # called (outside the lock) with the seq
 
     def expect(self, seq: int) -> None:
         with self._lock:
@@ -80,6 +83,7 @@ class EffortGather:
             self.rejected += 1
             return
         now = time.perf_counter()
+        complete = False
         with self._lock:
             if e.seq == self._seq and self.tau[e.axis] is None:
                 self.tau[e.axis] = e.tau
@@ -87,8 +91,11 @@ class EffortGather:
                 self.last_arrival = now
                 if all(t is not None for t in self.tau):
                     self._all.set()
+                    complete = True
             elif e.seq < self._seq:
                 self.monitor.count_late(e.axis)
+        if complete and self.on_complete is not None:
+            self.on_complete(e.seq)
 
     def wait(self, timeout_s: float) -> bool:
         return self._all.wait(max(0.0, timeout_s))
@@ -127,6 +134,18 @@ class PlantLoop:
         self.f_ext = (0.0, 0.0, 0.0)
         self.finished = threading.Event()
         self.failed: BaseException | None = None
+        self._cycle_lock = threading.RLock()  # one cycle closes once, whether by the last effort or the clock
+        self._opening = False
+        self._chain_next = False
+        self._progress = threading.Event()
+        self._open_k = -1
+        self._t_pub = 0.0
+        self.closed = 0  # cycles closed (= plant steps taken)
+        self._stopping = False
+        self._reports_every = 100
+        self._observe_every = 10
+        self._n_total: int | None = None
+        self._noise_sigma = 0.0
         self.phase = "warming up"
 
     def _publish_state(self, seq: int, observe: bool = True) -> float:
@@ -183,52 +202,124 @@ class PlantLoop:
             traceback.print_exc()
             self.finished.set()
 
+    def _open(self, k: int) -> None:
+        """Publish state k and start gathering the efforts that answer it (caller holds the cycle lock)."""
+        self.gather.expect(k)
+        self._open_k = k
+        self._t_pub = self._publish_state(k, observe=k % self._observe_every == 0)
+
+    def _close(self, k: int, overrun: bool = False) -> bool:
+        """Apply what arrived for state k (fallbacks for the rest) and step; False if k is not open."""
+        if self._open_k != k:
+            return False
+        cfg = self.config
+        arrived, t_last = self.gather.take()
+        complete = all(t is not None for t in arrived)
+        latency = (t_last - self._t_pub) * 1e6 if complete else None
+        actions = self.monitor.close_cycle([t is not None for t in arrived], latency, overrun)
+        tau = self._apply(actions, arrived)
+        self.cmd_seq = min(self.gather.cmd_seq)
+        if self._noise_sigma:  # white noise of strength S: a force held for one period has variance S / h
+            if cfg.noise_direction is None:
+                f = self.rng.normal(0.0, self._noise_sigma, 3)
+                self.f_ext = (float(f[0]), float(f[1]), float(f[2]))
+            else:
+                a = float(self.rng.normal(0.0, self._noise_sigma))
+                d = cfg.noise_direction
+                self.f_ext = (a * d[0], a * d[1], a * d[2])
+        self.plant.step(tau, self.f_ext)
+        self._open_k = -1
+        self.closed = k + 1
+        if self.closed % self._reports_every == 0:
+            self._deadline_pub.put(encode(self.monitor.report(time.time(), self.plant.t_s, cfg.rate_hz, cfg.clock)))
+        return True
+
+    def _lockstep_more(self) -> bool:
+        return self.config.clock == "lockstep" and not self._stopping and (
+            self._n_total is None or self.closed < self._n_total)
+
+    def _open_chain(self, k: int) -> None:
+        """Open state k; a bus that answers synchronously (the in-memory one) closes it inside the publish,
+        and then the next state is opened here rather than recursively."""
+        while True:
+            self._chain_next = False
+            self._opening = True
+            try:
+                self._open(k)
+            finally:
+                self._opening = False
+            if not self._chain_next:
+                return
+            k = self.closed
+
+    def _on_complete(self, k: int) -> None:
+        """Last effort of state k arrived (bus thread): step now; in lockstep, publish the next state at once."""
+        with self._cycle_lock:
+            if not self._close(k):
+                return
+            if self._lockstep_more():
+                if self._opening:  # re-entered from our own publish (synchronous bus)
+                    self._chain_next = True
+                else:
+                    self._open_chain(self.closed)
+        self._progress.set()
+
     def _run(self, stop: threading.Event) -> None:
         cfg, h = self.config, self.period_s
         if not self.warm_up(stop):
             self.phase = "warm-up timed out: running with brakes on silent axes"
         self.phase = "running"
-        reports_every = max(1, round(cfg.rate_hz / 10))
-        observe_every = max(1, round(cfg.rate_hz / cfg.observe_rate_hz))
-        n_total = None if cfg.duration_s is None else round(cfg.duration_s * cfg.rate_hz)
-        guard = cfg.guard_fraction * h
-        t0 = time.perf_counter()
-        k = 0
-        noise_sigma = math.sqrt(cfg.noise_strength / h) if cfg.noise_strength > 0 else 0.0
-        while not stop.is_set() and (n_total is None or k < n_total):
-            tick = t0 + k * h
-            overrun = cfg.clock == "realtime" and time.perf_counter() > tick + 0.5 * h
-            self.gather.expect(k)
-            t_pub = self._publish_state(k, observe=k % observe_every == 0)
-            if cfg.clock == "realtime":
-                self.gather.wait(tick + h - guard - time.perf_counter())
-            else:
-                self.gather.wait(cfg.lockstep_timeout_s)
-            arrived, t_last = self.gather.take()
-            complete = all(t is not None for t in arrived)
-            latency = (t_last - t_pub) * 1e6 if complete else None
-            actions = self.monitor.close_cycle([t is not None for t in arrived], latency, overrun)
-            tau = self._apply(actions, arrived)
-            self.cmd_seq = min(self.gather.cmd_seq)
-            if noise_sigma:  # white noise of strength S: a force held for one period has variance S / h
-                if cfg.noise_direction is None:
-                    f = self.rng.normal(0.0, noise_sigma, 3)
-                    self.f_ext = (float(f[0]), float(f[1]), float(f[2]))
-                else:
-                    a = float(self.rng.normal(0.0, noise_sigma))
-                    d = cfg.noise_direction
-                    self.f_ext = (a * d[0], a * d[1], a * d[2])
-            self.plant.step(tau, self.f_ext)
-            k += 1
-            if k % reports_every == 0:
-                self._deadline_pub.put(encode(self.monitor.report(time.time(), self.plant.t_s, cfg.rate_hz, cfg.clock)))
-            if cfg.clock == "realtime":
-                pause = t0 + k * h - time.perf_counter()
-                if pause > 0:
-                    time.sleep(pause)
+        self._reports_every = max(1, round(cfg.rate_hz / 10))
+        self._observe_every = max(1, round(cfg.rate_hz / cfg.observe_rate_hz))
+        self._n_total = None if cfg.duration_s is None else round(cfg.duration_s * cfg.rate_hz)
+        self._noise_sigma = math.sqrt(cfg.noise_strength / h) if cfg.noise_strength > 0 else 0.0
+        self.gather.on_complete = self._on_complete
+        if cfg.clock == "lockstep":
+            self._run_lockstep(stop)
+        else:
+            self._run_realtime(stop)
+        self._stopping = True
+        with self._cycle_lock:
+            self.gather.on_complete = None
         self._deadline_pub.put(encode(self.monitor.report(time.time(), self.plant.t_s, cfg.rate_hz, cfg.clock)))
         self.phase = "finished"
         self.finished.set()
+
+    def _done(self, stop: threading.Event) -> bool:
+        return stop.is_set() or (self._n_total is not None and self.closed >= self._n_total)
+
+    def _run_realtime(self, stop: threading.Event) -> None:
+        """One wake per period: at tick k+1 a cycle still open is closed with fallbacks, then state k+1 goes out.
+        Efforts that complete a cycle step the plant right in the bus callback, so they have the whole period."""
+        h = self.period_s
+        t0 = time.perf_counter()
+        k = 0
+        while True:
+            tick = t0 + k * h
+            pause = tick - time.perf_counter()
+            if pause > 0:
+                time.sleep(pause)
+            overrun = time.perf_counter() > tick + 0.5 * h
+            with self._cycle_lock:
+                if k > 0:
+                    self._close(k - 1, overrun)  # no-op when the efforts already closed it
+                if self._done(stop):
+                    break
+                self._open(k)
+            k += 1
+
+    def _run_lockstep(self, stop: threading.Event) -> None:
+        """Callback-driven: each completed cycle publishes the next state; this thread only handles silence."""
+        with self._cycle_lock:
+            self._open_chain(0)
+        while not self._done(stop):
+            before = self.closed
+            self._progress.wait(self.config.lockstep_timeout_s)
+            self._progress.clear()
+            if self.closed == before and not self._done(stop):
+                with self._cycle_lock:  # nobody answered in time: fallbacks, then the next state
+                    if self._open_k >= 0 and self._close(self._open_k) and not self._done(stop):
+                        self._open_chain(self.closed)
 
     def status(self) -> tuple[T.Status, str, dict[str, float]]:
         m = self.monitor

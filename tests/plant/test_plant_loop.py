@@ -1,0 +1,63 @@
+"""The plant loop on the in-memory bus: one step per state, fallbacks for silent axes, deterministic lockstep."""
+
+import threading
+
+import msgspec
+import numpy as np
+
+from marble.core.arm import gravity_effort
+from marble.messages import keys
+from marble.messages import types as T
+from marble.messages.codec import encode
+from marble.runtime.memory import MemoryNetwork
+from marble.runtime.service import CommonConfig, ServiceShell
+from services.plant.service import PlantConfig, PlantLoop
+
+
+def run_plant(clock: str, answering_axes: tuple[int, ...], duration_s: float = 0.3, tau: float = 0.0):
+    net = MemoryNetwork()
+    shell = ServiceShell(CommonConfig(), "plant", net.bus())
+    loop = PlantLoop(PlantConfig(clock=clock, duration_s=duration_s, warmup_timeout_s=0.2,
+                                 lockstep_timeout_s=0.05), shell)
+    axes = net.bus()
+    dec = msgspec.msgpack.Decoder(T.PlantState)
+    pubs = {i: axes.publisher(keys.effort("arm1", i)) for i in answering_axes}
+    states: list[T.PlantState] = []
+
+    def answer(sample):
+        st = dec.decode(sample.payload)
+        states.append(st)
+        g = gravity_effort(np.asarray(st.q))
+        for i, pub in pubs.items():
+            pub.put(encode(T.AxisEffort(axis=i, seq=st.seq, tau=tau + float(g[i]), cmd_seq=5)))
+
+    axes.subscribe(keys.state("arm1"), answer)
+    loop.run(threading.Event())
+    shell.close()
+    return loop, states
+
+
+def test_lockstep_takes_exactly_one_step_per_state_and_acknowledges_the_command():
+    loop, states = run_plant("lockstep", (0, 1, 2))
+    m = loop.monitor
+    assert m.cycles == 300 and loop.closed == 300, "0.3 s at 1 kHz is 300 steps"
+    assert abs(loop.plant.t_s - 0.3) < 1e-9
+    assert m.missed == [0, 0, 0] and m.brake == [0, 0, 0]
+    running = [s for s in states if s.t_s > 0]
+    assert [s.seq for s in running] == list(range(1, len(running) + 1)), "every state answered, in order"
+    assert running[-1].cmd_seq == 5, "the state acknowledges the command the efforts applied"
+
+
+def test_lockstep_is_deterministic():
+    a = run_plant("lockstep", (0, 1, 2), tau=1.5)[1]
+    b = run_plant("lockstep", (0, 1, 2), tau=1.5)[1]
+    assert [s.q for s in a] == [s.q for s in b], "same efforts, same trajectory, bit for bit"
+
+
+def test_a_silent_axis_gets_its_last_effort_once_then_the_brake():
+    loop, _ = run_plant("realtime", (0, 1), duration_s=0.2)
+    m = loop.monitor
+    assert m.missed[2] == m.cycles, "axis 2 never answers"
+    assert m.brake[2] == m.cycles - 1, "one reuse, then braked every period"
+    assert m.missed[0] == 0 and m.missed[1] == 0
+    assert np.abs(loop.plant.qd).max() < 1e-3, "the braked axis holds its weight; the others compensate theirs"
