@@ -105,7 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 # Service and tool commands register themselves here (kept out of this module so it stays small).
-_EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []  # type: ignore[type-arg]
+_EXTRA_COMMANDS: list[Callable[[argparse._SubParsersAction], None]] = []
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -14,7 +14,7 @@ def cmd_up(args: argparse.Namespace, _: argparse.ArgumentParser) -> int:
     return main(config_from_args(args, embedded=True))
 
 
-def register_up(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register_up(sub: argparse._SubParsersAction) -> None:
     from services.supervisor.cli import add_supervisor_arguments
 
     up = sub.add_parser(
@@ -31,7 +31,7 @@ def register_up(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-a
 cli._EXTRA_COMMANDS.append(register_up)
 
 
-def register_status(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register_status(sub: argparse._SubParsersAction) -> None:
     from marble.runtime.config import add_bus_arguments
 
     st = sub.add_parser(

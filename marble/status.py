@@ -61,7 +61,9 @@ def render(data: dict[str, object]) -> str:
     lines = [f"robot {data['robot']}: {len(data['alive'])} services alive"]  # type: ignore[arg-type]
     services = data["services"]
     assert isinstance(services, dict)
-    names = sorted(set(services) | set(data["alive"]))  # type: ignore[arg-type]
+    alive = data["alive"]
+    assert isinstance(alive, list)
+    names = sorted(set(services) | set(alive))
     for name in names:
         h = services.get(name)
         live = "alive" if name in data["alive"] else "gone "  # type: ignore[operator]

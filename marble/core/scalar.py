@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from marble.core import fields
 from marble.core.arm import ArmParams
@@ -45,9 +46,8 @@ class PointField:
             uniform=_v(u), n_components=n, vector=f)
 
 
-def _v(a: object) -> Vec:
-    x, y, z = a  # type: ignore[misc]
-    return (float(x), float(y), float(z))
+def _v(a: Any) -> Vec:
+    return (float(a[0]), float(a[1]), float(a[2]))
 
 
 def force(pf: PointField, x: Vec) -> Vec:
@@ -57,11 +57,11 @@ def force(pf: PointField, x: Vec) -> Vec:
         return (float(f[0]), float(f[1]), float(f[2]))
     px, py, pz = x
     fx, fy, fz = pf.uniform
-    for k, (x0, y0, z0) in pf.springs:
+    for km, (x0, y0, z0) in pf.springs:
         ex, ey, ez = px - x0, py - y0, pz - z0
-        fx -= k[0] * ex + k[1] * ey + k[2] * ez
-        fy -= k[3] * ex + k[4] * ey + k[5] * ez
-        fz -= k[6] * ex + k[7] * ey + k[8] * ez
+        fx -= km[0] * ex + km[1] * ey + km[2] * ez
+        fy -= km[3] * ex + km[4] * ey + km[5] * ez
+        fz -= km[6] * ex + km[7] * ey + km[8] * ez
     for cx, cy, cz, k, fm in pf.valleys:
         dx, dy, dz = px - cx, py - cy, pz - cz
         s = k / math.sqrt(1.0 + (dx * dx + dy * dy + dz * dz) * (k / fm) ** 2)

@@ -2,12 +2,13 @@
 
 import argparse
 import sys
+from collections.abc import Callable
 
 from marble.runtime.service import add_common_arguments, common_config_from_args
 from services.plant.service import PlantConfig, main
 
 
-def floats(n: int):  # type: ignore[no-untyped-def]
+def floats(n: int) -> Callable[[str], tuple[float, ...]]:
     def parse(text: str) -> tuple[float, ...]:
         values = tuple(float(v) for v in text.split(","))
         if len(values) != n:

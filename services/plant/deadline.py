@@ -89,20 +89,24 @@ class DeadlineMonitor:
         return T.Latency(p50=q(0.5), p99=q(0.99), p999=q(0.999), max=top)
 
     def report(self, stamp_s: float, t_s: float, rate_hz: float, clock: str) -> T.DeadlineReport:
-        never = tuple(max(0, m - lt) for m, lt in zip(self.missed, self.late, strict=True))
+        never = [max(0, m - lt) for m, lt in zip(self.missed, self.late, strict=True)]
         return T.DeadlineReport(
             stamp_s=stamp_s,
             t_s=t_s,
             rate_hz=rate_hz,
             clock=clock,  # type: ignore[arg-type]
             cycles=self.cycles,
-            on_time=tuple(self.on_time),
-            late=tuple(self.late),  # type: ignore[arg-type]
-            missing=never,
-            brake=tuple(self.brake),
-            overruns=self.overruns,  # type: ignore[arg-type]
+            on_time=_three(self.on_time),
+            late=_three(self.late),
+            missing=_three(never),
+            brake=_three(self.brake),
+            overruns=self.overruns,
             latency_us=self.window_latency(),
             window_cycles=min(self.cycles, self.window),
             cycles_missed=self.cycles_missed,
             latency_total_us=self.total_latency(),
         )
+
+
+def _three(values: list[int]) -> tuple[int, int, int]:
+    return (values[0], values[1], values[2])

@@ -154,12 +154,12 @@ class PlantLoop:
             seq=seq,
             t_s=float(p.t_s),
             stamp_s=time.time(),
-            q=tuple(p.q.tolist()),  # type: ignore[arg-type]
+            q=tuple(p.q.tolist()),
             qd=tuple(p.qd.tolist()),
             x=tuple(p.x_ee.tolist()),
-            v=tuple(p.v_ee.tolist()),  # type: ignore[arg-type]
+            v=tuple(p.v_ee.tolist()),
             f_contact=tuple(p.f_contact_world.tolist()),
-            f_ext=self.f_ext,  # type: ignore[arg-type]
+            f_ext=self.f_ext,
             cmd_seq=self.cmd_seq,
         )
         payload = encode(msg)

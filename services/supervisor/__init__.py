@@ -297,6 +297,7 @@ def summary_text(r: dict[str, object]) -> str:
     lat = r["cycle_latency_us"]
     assert isinstance(lat, dict)
     clearance = r["min_clearance_m"]
+    assert clearance is None or isinstance(clearance, float)
     return "\n".join(
         [
             f"marble: {r['scenario']} scenario, {r['clock']} clock at {r['rate_hz']:g} Hz",
