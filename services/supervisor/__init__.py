@@ -28,7 +28,8 @@ from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.codec import Decoder, encode
 from marble.messages.validate import Envelope, check_task
-from marble.runtime.bus import BoundedQueue, Sample
+from marble.runtime.bridge import AsyncSubscription
+from marble.runtime.bus import Sample
 from marble.runtime.service import CommonConfig, ServiceShell
 from services.supervisor import policy
 from services.supervisor.children import Child, Children, python_module
@@ -71,12 +72,10 @@ class Supervisor:
         robot = shell.robot
         bus = shell.bus
         self._cmd_pub = bus.publisher(keys.impedance(robot))
-        self.tasks_in: BoundedQueue[Sample] = BoundedQueue(64)
         self._subs = [
             bus.subscribe(keys.observe(robot), self.monitor.on_state),
             bus.subscribe(keys.invaders(robot), self.monitor.on_invaders),
             bus.subscribe(keys.deadline(robot), self.monitor.on_deadline),
-            bus.subscribe(keys.task(robot), self.tasks_in),
             bus.watch_liveliness(keys.alive(robot, "*"), self.monitor.on_liveliness),
         ]
         self._task_decoder = Decoder(T.TaskCommand, lambda t: check_task(t, Envelope(), time.time(), config.policy.arm))
@@ -137,12 +136,12 @@ class Supervisor:
             elif self.config.until_done:
                 self.done.set()
 
-    def _take_tasks(self) -> None:
-        while (sample := self.tasks_in.get_nowait()) is not None:
-            task = self.shell.boundary.decode(self._task_decoder, sample.key, sample.payload, sample.encoding)
-            if task is not None:
-                self.client_task = task
-                self.shell.task_seq = task.seq
+    def take_task(self, sample: Sample) -> None:
+        task = self.shell.boundary.decode(self._task_decoder, sample.key, sample.payload, sample.encoding)
+        if task is not None:
+            self.client_task = task
+            self.shell.task_seq = task.seq
+            self.shell.publish_health(*self.status())  # the acknowledgement goes out at once
 
     def _check_deadlines(self) -> None:
         dl = self.monitor.deadline
@@ -168,7 +167,6 @@ class Supervisor:
         if st is None or st.t_s - self.last_cmd_t < self.config.command_period_s:
             return
         self.last_cmd_t = st.t_s
-        self._take_tasks()
         self._check_deadlines()
         self._advance_targets(st)
         q, qd = np.asarray(st.q), np.asarray(st.qd)
@@ -380,6 +378,9 @@ async def run(config: SupervisorConfig) -> dict[str, object]:
                     if config.progress:
                         tg.create_task(progress(sup, stop))
                     tg.create_task(_end_watch(sup, children, stop))
+                    tg.create_task(_task_loop(sup, stop))
+                    if config.spawn:
+                        tg.create_task(_watchdog(sup, children, stop))
                 wall = time.monotonic() - started
                 result = report(sup, children, wall)
             finally:
@@ -404,6 +405,36 @@ async def _health_loop(shell: ServiceShell, sup: Supervisor, stop: asyncio.Event
         shell.publish_health(s, detail, figures)
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(stop.wait(), 0.5)
+
+
+async def _task_loop(sup: Supervisor, stop: asyncio.Event) -> None:
+    """Task commands from any client, through the one zenoh -> asyncio bridge (bounded, oldest dropped)."""
+    async with AsyncSubscription(sup.shell.bus, keys.task(sup.shell.robot), maxsize=64) as tasks:
+        while not stop.is_set():
+            with contextlib.suppress(TimeoutError):
+                sup.take_task(await asyncio.wait_for(tasks.get(), 0.25))
+
+
+async def _watchdog(sup: Supervisor, children: Children, stop: asyncio.Event, grace_s: float = 1.5) -> None:
+    """A child whose liveliness token vanished while its process lives is hung (its lease expired): kill it, and
+    the restart follows from its exit like any crash."""
+    gone_since: dict[str, float] = {}
+    while not stop.is_set():
+        await asyncio.sleep(0.25)
+        now = time.monotonic()
+        for name, child in children.children.items():
+            alive = sup.monitor.alive.get(name)
+            running = child.proc is not None and child.proc.returncode is None
+            if alive is False and running and child.restart and not children.stopping:
+                gone_since.setdefault(name, now)
+                if now - gone_since[name] > grace_s:
+                    print(f"supervisor: {name} lost its liveliness token {grace_s} s ago but still runs: "
+                          "hung; killing it", flush=True)
+                    children.kill(name)
+                    gone_since.pop(name)
+                    sup.monitor.alive.pop(name, None)
+            else:
+                gone_since.pop(name, None)
 
 
 async def _end_watch(sup: Supervisor, children: Children, stop: asyncio.Event) -> None:

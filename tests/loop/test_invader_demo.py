@@ -34,24 +34,35 @@ def test_realtime_run_at_1khz_produces_a_complete_report(marble_up):
     assert "targets reached" in out and "cycle latency" in out, "a readable summary is printed"
 
 
-def test_killed_axis_worker_is_restarted_while_the_plant_brakes_that_axis(marble_up):
-    def kill_axis1(proc):
+def signal_axis_mid_run(axis: int, sig: int):
+    def hook(proc):
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             kids = psutil.Process(proc.pid).children(recursive=True)
-            axis = [k for k in kids if "services.axis" in " ".join(k.cmdline()) and "1" in k.cmdline()[-8:]
-                    and "--axis" in k.cmdline() and k.cmdline()[k.cmdline().index("--axis") + 1] == "1"]
-            plant_up = any("services.plant" in " ".join(k.cmdline()) for k in kids)
-            if axis and plant_up:
+            cmds = [(k, k.cmdline()) for k in kids]
+            target = [k for k, c in cmds if "services.axis" in c and c[c.index("--axis") + 1] == str(axis)]
+            if target and any("services.plant" in c for _, c in cmds):
                 time.sleep(4.0)  # mid-run
-                axis[0].send_signal(signal.SIGKILL)
+                target[0].send_signal(sig)
                 return
             time.sleep(0.2)
-        raise AssertionError("axis1 never started")
+        raise AssertionError(f"axis{axis} never started")
 
-    r, out = marble_up("--duration", "14", popen_hook=kill_axis1)
+    return hook
+
+
+def test_killed_axis_worker_is_restarted_while_the_plant_brakes_that_axis(marble_up):
+    r, out = marble_up("--duration", "14", popen_hook=signal_axis_mid_run(1, signal.SIGKILL))
     assert r["restarts_by_service"].get("axis1", 0) >= 1, f"the supervisor restarted axis1:\n{out}"
     assert r["braked_periods"]["axis1"] > 0, "the plant fell back to braking the silent axis"
     assert r["deadline_misses"]["axis1"] > r["deadline_misses"]["axis0"], "the misses are on the killed axis"
     assert r["cycles"] == 14000, "the loop kept running through the fault"
     assert r["recovery_s"] and r["recovery_s"][0] < 10.0, "restart measured and reported"
+
+
+def test_hung_axis_worker_is_detected_by_its_lease_killed_and_restarted(marble_up):
+    r, out = marble_up("--duration", "14", popen_hook=signal_axis_mid_run(2, signal.SIGSTOP))
+    assert "hung; killing it" in out, f"the supervisor noticed the vanished liveliness token:\n{out}"
+    assert r["restarts_by_service"].get("axis2", 0) >= 1, out
+    assert r["braked_periods"]["axis2"] > 0, "the plant braked the hung axis meanwhile"
+    assert r["cycles"] == 14000
