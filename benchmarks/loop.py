@@ -27,8 +27,11 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 VARIANTS = {
     "default": [],
     "lowlatency": ["--lowlatency"],
-    "fifo": ["--rt-priority", "50"],
+    "fifo": ["--rt-priority", "50"],  # the default of marble up
     "lowlatency+fifo": ["--lowlatency", "--rt-priority", "50"],
+    "nofifo": ["--rt-priority", "0"],
+    "pinned": ["--pin-rt", "1"],
+    "pinned+lowlatency": ["--pin-rt", "1", "--lowlatency"],
 }
 
 

@@ -35,6 +35,7 @@ class CommonConfig:
     robot: str = keys.DEFAULT_ROBOT
     bus: BusConfig = field(default_factory=BusConfig)
     realtime_priority: int = 0  # SCHED_FIFO priority for real-time services (0: do not ask)
+    cpus: tuple[int, ...] = ()  # pin the process (and the threads it starts) to these CPUs; () = no pinning
 
 
 def add_common_arguments(parser: argparse.ArgumentParser, *, realtime: bool = False) -> None:
@@ -51,12 +52,22 @@ def add_common_arguments(parser: argparse.ArgumentParser, *, realtime: bool = Fa
             help="ask for SCHED_FIFO at this priority (1-99; needs root or CAP_SYS_NICE; "
             "falls back to normal scheduling) (default: $MARBLE_RT_PRIORITY or 0)",
         )
+        parser.add_argument("--cpus", default=os.environ.get("MARBLE_CPUS", ""), metavar="LIST",
+                            help="pin to these CPUs, e.g. 1 or 0,1 (default: $MARBLE_CPUS or no pinning)")
     add_bus_arguments(parser)
+
+
+def _cpu_list(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(c) for c in text.split(",") if c.strip())
+    except ValueError:
+        raise ValueError(f"--cpus takes a comma-separated list of CPU numbers, got {text!r}") from None
 
 
 def common_config_from_args(args: argparse.Namespace) -> CommonConfig:
     return CommonConfig(
-        robot=args.robot, bus=bus_config_from_args(args), realtime_priority=int(getattr(args, "rt_priority", 0))
+        robot=args.robot, bus=bus_config_from_args(args), realtime_priority=int(getattr(args, "rt_priority", 0)),
+        cpus=_cpu_list(getattr(args, "cpus", ""))
     )
 
 
@@ -85,6 +96,12 @@ class ServiceShell:
         self.name = name
         self.robot = common.robot
         self.scheduling = try_realtime(common.realtime_priority)  # before the bus: its threads inherit it
+        if common.cpus:
+            try:
+                os.sched_setaffinity(0, common.cpus)
+                self.scheduling += f", pinned to CPU {','.join(map(str, common.cpus))}"
+            except OSError as exc:
+                self.scheduling += f", not pinned ({exc})"
         self.bus = bus if bus is not None else open_bus(common.bus)
         self._owns_bus = bus is None
         error_pub = self.bus.publisher(keys.error(self.robot))

@@ -61,6 +61,7 @@ class SupervisorConfig:
     log_dir: Path | None = None
     policy: policy.PolicyParams = field(default_factory=policy.PolicyParams)
     extra_service_args: tuple[str, ...] = ()
+    rt_cpus: str = ""  # pin the plant and the axes to these CPUs (e.g. "1")
 
 
 class Supervisor:
@@ -242,6 +243,8 @@ def service_children(config: SupervisorConfig) -> list[Child]:
     if config.invaders is not None:
         perception += ["--invaders", str(config.invaders)]
     rt = ["--rt-priority", str(config.common.realtime_priority)] if config.common.realtime_priority > 0 else []
+    if config.rt_cpus:
+        rt += ["--cpus", config.rt_cpus]
     children = [Child(f"axis{i}", python_module("services.axis", "--axis", str(i), *rt, *common)) for i in range(3)]
     children.append(Child("perception", python_module("services.perception", *perception, *common)))
     children.append(Child("plant", python_module("services.plant", *plant, *rt, *common), restart=True))

@@ -52,6 +52,8 @@ def add_supervisor_arguments(parser: argparse.ArgumentParser, *, embedded: bool)
             metavar="DIR",
             help="each service's output goes to DIR/<service>.log (default: %(default)s)",
         )
+        parser.add_argument("--pin-rt", default=os.environ.get("MARBLE_PIN_RT", ""), metavar="CPUS",
+                            help="pin the plant and the axis workers to these CPUs, e.g. 1 (default: no pinning)")
         parser.add_argument("--no-dashboard", action="store_true", help="do not start the Rerun dashboard")
         parser.add_argument("--rrd", type=Path, default=None, metavar="PATH",
                             help="also record the session to PATH (open later with `rerun PATH`)")
@@ -81,4 +83,5 @@ def config_from_args(args: argparse.Namespace, *, embedded: bool) -> SupervisorC
         log_dir=getattr(args, "log_dir", None),
         dashboard=embedded and dashboard_available() and not getattr(args, "no_dashboard", True),
         rrd_path=getattr(args, "rrd", None),
+        rt_cpus=getattr(args, "pin_rt", ""),
     )
