@@ -250,8 +250,31 @@ class ZenohBus:
             self._declared.pop(id(obj), None)
 
 
+def _lay_over(cfg: zenoh.Config, tree: dict[str, Any], prefix: str = "") -> None:
+    """Insert `tree` into `cfg` leaf by leaf, so the file's other settings in the same sections survive.
+    A section the configuration holds as null (e.g. `connect/retry` by default) is inserted whole: zenoh
+    refuses a path below it ("unknown key")."""
+    for key, value in tree.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, dict) and value and isinstance(json.loads(cfg.get_json(path)), dict):
+            _lay_over(cfg, value, path + "/")
+        else:
+            cfg.insert_json5(path, json.dumps(value))
+
+
 def zenoh_config(config: BusConfig) -> zenoh.Config:
-    return zenoh.Config.from_json5(json.dumps(config.to_zenoh_json()))
+    """The session's configuration: `config.to_zenoh_json()`, laid leaf by leaf over `config.config_file`
+    (zenoh parses the json5 file; a setting the file has and marble does not generate, such as
+    `access_control`, is kept)."""
+    generated = config.to_zenoh_json()
+    if config.config_file is None:
+        return zenoh.Config.from_json5(json.dumps(generated))
+    try:
+        cfg = zenoh.Config.from_file(config.config_file)
+        _lay_over(cfg, generated)
+    except zenoh.ZError as exc:
+        raise ConnectionError(f"bad zenoh configuration {config.config_file!r}: {exc}") from None
+    return cfg
 
 
 def open_bus(config: BusConfig) -> ZenohBus:
