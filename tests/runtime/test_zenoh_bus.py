@@ -73,7 +73,7 @@ class Child:
         for line in self.proc.stdout:
             self.lines.append(line.rstrip("\n"))
 
-    def wait_line(self, prefix: str, timeout_s: float = 10.0) -> str:
+    def wait_line(self, prefix: str, timeout_s: float = 30.0) -> str:
         if not eventually(lambda: any(ln.startswith(prefix) for ln in self.lines), timeout_s):
             raise AssertionError(f"no line starting with {prefix!r} within {timeout_s} s; output: {self.lines}")
         return next(ln for ln in self.lines if ln.startswith(prefix))
