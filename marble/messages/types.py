@@ -142,6 +142,7 @@ class PlantState(Message, kw_only=True, frozen=True):
     f_contact: Vec3 = ZERO3  # measured interface force on the end-point (wall contact), N
     f_ext: Vec3 = ZERO3  # external disturbance applied this period, N
     cmd_seq: int = -1  # impedance command in force in the efforts applied last period (acknowledgement)
+    tau: Vec3 = ZERO3  # joint efforts applied over the last period (N m, N m, N), after any fallback
 
 
 class AxisEffort(Message, kw_only=True, frozen=True):

@@ -73,7 +73,10 @@ def common_config_from_args(args: argparse.Namespace) -> CommonConfig:
 
 def try_realtime(priority: int) -> str:
     """Ask for SCHED_FIFO for this thread (and threads it creates later); say what happened."""
-    if priority <= 0:
+    if priority <= 0:  # and drop a policy inherited from a real-time parent
+        with contextlib.suppress(OSError, AttributeError):
+            if os.sched_getscheduler(0) != os.SCHED_OTHER:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         return "normal scheduling"
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(min(priority, 99)))

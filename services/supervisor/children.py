@@ -22,6 +22,7 @@ class Child:
     exits: list[tuple[float, int]] = field(default_factory=list)
     finished: bool = False  # exited 0 on its own (e.g. the plant after --duration)
     recovery_s: list[float] = field(default_factory=list)
+    ready_line: str = ""
 
 
 class ChildError(RuntimeError):
@@ -85,6 +86,7 @@ class Children:
                 if self.echo:
                     print(f"[{child.name}] {line}", flush=True)
                 if not ready.done() and " ready" in line:
+                    child.ready_line = line
                     ready.set_result(True)
             code = await proc.wait()
         finally:
