@@ -142,13 +142,16 @@ def static_rule_damping(task: T.TaskCommand) -> float:
     return impedance.power_transfer_impedance(task.admittance)
 
 
-def safe_stop_command(seq: int, stamp_s: float, x: T.Vec3, p: PolicyParams) -> T.ImpedanceCommand:
+def safe_stop_command(seq: int, stamp_s: float, x: T.Vec3, p: PolicyParams,
+                      invaders: list[T.Invader] | None = None, kinetic_j: float = 0.0) -> T.ImpedanceCommand:
+    """A damped stop that still keeps the end-point out of the invaders' way: their hills stay in force."""
     return T.ImpedanceCommand(
         seq=seq,
         stamp_s=stamp_s,
         ttl_s=p.ttl_s,
         x0=x,
         damping=_mat(np.eye(3) * p.safe_damping_ns_per_m),
+        fields=hills_for(invaders or [], kinetic_j, p),
         label="safe stop",
     )
 

@@ -1,0 +1,368 @@
+#!/usr/bin/env bash
+# CI step "docker-compose up, for real": build the image and run the whole system with docker-compose on an
+# isolated engine, as a user would on a fresh host, and check from the host that the control loop runs.
+#
+#   .ci/docker-check.sh
+#
+# Stages: refuse unless every service uses network_mode: host (and builds use network: host); start an isolated
+# dockerd in a temp dir (../shared/ci); build the stand-in python:3.11-slim; docker-compose build; up -d; wait for
+# every healthcheck; `marble status` over zenoh shows the cycles advancing, every service alive and zero
+# collisions; SIGKILL one axis worker's process and see compose restart its container while the plant's deadline
+# fallback brakes that axis and the loop keeps advancing; down; stop the engine. The engine is ALWAYS stopped
+# and its directory removed (trap EXIT), on failure too. Prints the time of each stage.
+#
+# Environment: MARBLE_ROUTER_PORT (default 17447, so it never meets a router on the usual 7447; the next free
+# port is taken if busy), MARBLE_DASHBOARD_WEB_PORT / MARBLE_DASHBOARD_GRPC_PORT (19090 / 19876),
+# MARBLE_DOCKER_DIR (keep the engine's data there between runs: reuses the base image and the build cache;
+# default: a fresh temp dir), MARBLE_RATE (default 500 here), MARBLE_LOWLATENCY, MARBLE_HEALTH_INTERVAL.
+set -euo pipefail
+
+ROOT=$(git -C "$(dirname "$0")" rev-parse --show-toplevel 2>/dev/null || (cd "$(dirname "$0")/.." && pwd))
+cd "$ROOT"
+SHARED_CI="$ROOT/../shared/ci"
+[ -x "$SHARED_CI/dockerd-start.sh" ] || SHARED_CI=/work/shared/ci
+if [ ! -x "$SHARED_CI/dockerd-start.sh" ]; then
+  echo "docker-check: no shared/ci scripts beside the repository or in /work/shared/ci" >&2
+  exit 1
+fi
+PY="$ROOT/.venv/bin/python"
+MARBLE="$ROOT/.venv/bin/marble"
+[ -x "$MARBLE" ] || { echo "docker-check: $MARBLE missing: run scripts/setup first" >&2; exit 1; }
+
+export COMPOSE_PROJECT_NAME=${COMPOSE_PROJECT_NAME:-marble-ci}
+export MARBLE_IMAGE=${MARBLE_IMAGE:-marble:ci}
+export MARBLE_ROBOT=${MARBLE_ROBOT:-arm1}
+export MARBLE_ROUTER_HOST=127.0.0.1 MARBLE_ROUTER_BIND=127.0.0.1 MARBLE_LISTEN=tcp/127.0.0.1:0
+export MARBLE_LOWLATENCY=${MARBLE_LOWLATENCY:-false}
+# 500 Hz: in containers the loop runs without SCHED_FIFO (the test machines' engine cannot grant it), and on a busy
+# 2-core machine 1 kHz then misses most deadlines; this step checks the deployment, the benchmarks the timing.
+export MARBLE_RATE=${MARBLE_RATE:-500}
+export MARBLE_HEALTH_INTERVAL=${MARBLE_HEALTH_INTERVAL:-10s}
+export COMPOSE_HTTP_TIMEOUT=${COMPOSE_HTTP_TIMEOUT:-300}
+export COMPOSE_DOCKER_CLI_BUILD=0  # compose builds through the engine API: no legacy-builder banner per service
+unset DOCKER_HOST  # only ever our own engine, set below
+
+# --- timings and cleanup --------------------------------------------------------------------------------
+T_START=$(date +%s.%N)
+TIMINGS=()
+STAGE=""
+stage() { STAGE=$1; STAGE_T0=$(date +%s.%N); echo; echo "--- docker-check: $1"; }
+elapsed() { awk -v a="$1" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f", b - a }'; }
+stage_done() { local t; t=$(elapsed "$STAGE_T0"); TIMINGS+=("$(printf '  %-44s %7s s' "$STAGE" "$t")"); echo "    done in $t s"; STAGE=""; }
+
+WORK="" WORK_IS_TEMP=0 ENGINE=0 COMPOSE_UP=0
+cleanup() {
+  local rc=$?
+  set +e
+  trap - EXIT INT TERM
+  if [ "$rc" -ne 0 ]; then
+    echo; echo "docker-check: FAILED (exit $rc)${STAGE:+ in stage: $STAGE}"
+    if [ "$COMPOSE_UP" = 1 ]; then
+      echo "--- last log lines of every service"
+      docker-compose logs --no-color --tail 15 2>&1 | tail -150
+    fi
+  fi
+  if [ "$COMPOSE_UP" = 1 ]; then
+    docker-compose down --timeout 5 --remove-orphans 2>&1 | grep -v -e '^Stopping' -e '^Removing'
+  fi
+  if [ "$ENGINE" = 1 ] && [ -n "${DOCKER_HOST:-}" ]; then
+    # whatever is still there (a down that failed): the engine is ours alone, so remove every container it has,
+    # else a kept MARBLE_DOCKER_DIR would bring them back (restart policy) when the engine next starts
+    docker ps -aq | xargs -r docker rm -f >/dev/null 2>&1
+  fi
+  if [ "$ENGINE" = 1 ]; then
+    "$SHARED_CI/dockerd-stop.sh" "$WORK"
+  fi
+  if [ -n "$WORK" ]; then
+    # anything the engine left mounted under WORK (deepest first), then the directory itself if it is ours
+    findmnt -rn -o TARGET | grep -F "$WORK/" | sort -r | while read -r m; do umount -l "$m"; done
+    if [ "$WORK_IS_TEMP" = 1 ]; then rm -rf "$WORK"; fi
+  fi
+  echo; echo "docker-check timings:"
+  [ ${#TIMINGS[@]} -eq 0 ] || printf '%s\n' "${TIMINGS[@]}"
+  printf '  %-44s %7s s\n' "total" "$(elapsed "$T_START")"
+  [ "$rc" -eq 0 ] && echo "docker-check: OK"
+  exit "$rc"
+}
+trap cleanup EXIT
+trap 'exit 130' INT TERM
+
+# --- the refusal: host networking only --------------------------------------------------------------------
+# Parses `docker-compose config` (merge keys and interpolation resolved) with PyYAML if present, else with a
+# small reader of its normalised block layout (two-space indents, one key per line; .venv has no PyYAML).
+check_host_network() {
+  local cfg
+  cfg=$(mktemp)
+  if ! docker-compose config >"$cfg"; then rm -f "$cfg"; echo "docker-check: docker-compose config failed" >&2; exit 1; fi
+  "$PY" - "$cfg" <<'PY' || { rm -f "$cfg"; exit 1; }
+import sys
+
+
+def normalised(text):
+    """services -> {key: value, build: {...}} from `docker-compose config` output, without PyYAML."""
+    services, cur, in_services, in_build = {}, None, False, False
+    for line in text.splitlines():
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        indent = len(line) - len(line.lstrip(" "))
+        key, _, val = s.partition(":")
+        key, val = key.strip().strip("'\""), val.strip().strip("'\"")
+        if indent == 0:
+            in_services, cur = key == "services", None
+        elif in_services and indent == 2:
+            cur, in_build = key, False
+            services[cur] = {}
+        elif in_services and cur is not None and indent == 4:
+            in_build = key == "build"
+            if in_build:
+                services[cur]["build"] = {"context": val} if val else {}
+            elif val:
+                services[cur][key] = val
+        elif in_services and cur is not None and indent == 6 and in_build:
+            services[cur]["build"][key] = val
+    return services
+
+
+text = open(sys.argv[1]).read()
+try:
+    import yaml
+except ImportError:
+    services = normalised(text)
+else:
+    services = (yaml.safe_load(text) or {}).get("services") or {}
+if not services:
+    sys.exit("docker-check: no services found in docker-compose config")
+bad = []
+for name, svc in sorted(services.items()):
+    mode = svc.get("network_mode", "unset")
+    if str(mode) != "host":
+        bad.append(f"{name}: network_mode is {mode!r}, not host")
+    build = svc.get("build")
+    if build is not None and (not isinstance(build, dict) or str(build.get("network", "")) != "host"):
+        bad.append(f"{name}: build.network is not host")
+if bad:
+    print("docker-check: REFUSING to run: every service must use host networking on these machines "
+          "(no bridge traffic is allowed here):", file=sys.stderr)
+    print("\n".join("  " + b for b in bad), file=sys.stderr)
+    sys.exit(1)
+print(f"docker-check: {len(services)} services, all with network_mode: host: {' '.join(sorted(services))}")
+PY
+  rm -f "$cfg"
+}
+
+stage "compose file: host networking only"
+CHECKED=0
+if command -v docker-compose >/dev/null; then check_host_network; CHECKED=1; fi
+stage_done
+
+# --- ports: never collide with a marble already running on this host ---------------------------------------
+port_busy() { ss -Hltn "sport = :$1" 2>/dev/null | grep -q .; }
+free_port() { local p=$1; while port_busy "$p"; do p=$((p + 1)); done; echo "$p"; }
+MARBLE_ROUTER_PORT=$(free_port "${MARBLE_ROUTER_PORT:-17447}")
+MARBLE_DASHBOARD_WEB_PORT=$(free_port "${MARBLE_DASHBOARD_WEB_PORT:-19090}")
+MARBLE_DASHBOARD_GRPC_PORT=$(free_port "${MARBLE_DASHBOARD_GRPC_PORT:-19876}")
+export MARBLE_ROUTER_PORT MARBLE_DASHBOARD_WEB_PORT MARBLE_DASHBOARD_GRPC_PORT
+ROUTER="tcp/127.0.0.1:$MARBLE_ROUTER_PORT"
+echo "docker-check: router on $ROUTER, robot $MARBLE_ROBOT, $MARBLE_RATE Hz, project $COMPOSE_PROJECT_NAME;" \
+  "load average $(cut -d ' ' -f 1-3 /proc/loadavg)"
+
+# The dashboard is part of the system once it exists; until then the check runs everything else.
+SERVICES=(router plant axis0 axis1 axis2 perception supervisor)
+if [ -f services/dashboard/__main__.py ]; then
+  SERVICES+=(dashboard)
+else
+  echo "docker-check: services/dashboard has no __main__.py yet: running without the dashboard service"
+fi
+
+# --- engine ------------------------------------------------------------------------------------------------
+stage "start an isolated dockerd"
+if [ -n "${MARBLE_DOCKER_DIR:-}" ]; then
+  WORK=$(mkdir -p "$MARBLE_DOCKER_DIR" && cd "$MARBLE_DOCKER_DIR" && pwd)
+else
+  WORK=$(mktemp -d /tmp/marble-docker-check.XXXXXX); WORK_IS_TEMP=1
+fi
+ENGINE=1
+START_OUT=$("$SHARED_CI/dockerd-start.sh" "$WORK")
+EXPORT_LINE=$(printf '%s\n' "$START_OUT" | tail -n 1)
+case "$EXPORT_LINE" in
+  "export DOCKER_HOST=unix://$WORK/docker.sock") eval "$EXPORT_LINE" ;;
+  *) echo "docker-check: dockerd-start.sh did not print the DOCKER_HOST export: $START_OUT" >&2; exit 1 ;;
+esac
+echo "docker-check: engine at $DOCKER_HOST ($(docker version --format '{{.Server.Version}}'))," \
+  "$(docker-compose version --short 2>/dev/null || docker-compose version | head -n 1)"
+LEFTOVERS=$(docker ps -aq)
+if [ -n "$LEFTOVERS" ]; then  # from an earlier run in a kept MARBLE_DOCKER_DIR
+  echo "docker-check: removing $(echo "$LEFTOVERS" | wc -l) containers left by an earlier run"
+  echo "$LEFTOVERS" | xargs docker rm -f >/dev/null
+fi
+stage_done
+if [ "$CHECKED" = 0 ]; then stage "compose file: host networking only"; check_host_network; stage_done; fi
+
+stage "base image python:3.11-slim (stand-in)"
+"$SHARED_CI/base-image.sh" python:3.11-slim
+stage_done
+
+stage "docker-compose build"
+docker-compose build --quiet "${SERVICES[@]}"
+docker image inspect "$MARBLE_IMAGE" >/dev/null
+echo "docker-check: image $MARBLE_IMAGE, $(docker image inspect -f '{{.Size}}' "$MARBLE_IMAGE" | awk '{printf "%.0f MB", $1 / 1e6}')"
+stage_done
+
+# --- run -----------------------------------------------------------------------------------------------------
+stage "docker-compose up -d"
+COMPOSE_UP=1
+docker-compose up -d --no-build "${SERVICES[@]}"
+stage_done
+
+# Container ids, looked up once by compose's labels (a restart keeps the id); one `docker inspect` per poll:
+# docker-compose itself costs ~0.5 s of CPU per call, which a polling loop would take from the control loop.
+declare -A CID=()
+while read -r service id; do CID[$service]=$id; done < <(docker ps -a --no-trunc \
+  --filter "label=com.docker.compose.project=$COMPOSE_PROJECT_NAME" --format '{{.Label "com.docker.compose.service"}} {{.ID}}')
+for s in "${SERVICES[@]}"; do [ -n "${CID[$s]:-}" ] || { echo "docker-check: no container for $s" >&2; exit 1; }; done
+cid() { echo "${CID[$1]}"; }
+health_of() { docker inspect -f '{{.State.Status}}/{{if .State.Health}}{{.State.Health.Status}}{{else}}none{{end}}' "$@"; }
+last_check() { docker inspect -f '{{range .State.Health.Log}}{{.Output}}{{end}}' "$(cid "$1")" | tail -n 1; }
+# An unhealthy or restarting container may still recover (a starved healthcheck times out): wait until TIMEOUT_S.
+wait_healthy() {  # wait_healthy TIMEOUT_S SERVICE...: prints each service's time to healthy
+  local timeout=$1; shift
+  local t0=$SECONDS i n ids=() states=()
+  declare -A seen=()
+  for s in "$@"; do ids+=("$(cid "$s")"); done
+  while :; do
+    mapfile -t states < <(health_of "${ids[@]}")
+    n=0
+    for i in "${!ids[@]}"; do
+      s=${*:i+1:1}
+      case "${states[i]}" in
+        running/healthy)
+          n=$((n + 1))
+          [ -n "${seen[$s]:-}" ] || { seen[$s]=1; echo "docker-check: $s healthy after $((SECONDS - t0)) s"; } ;;
+        dead/*)
+          echo "docker-check: $s is ${states[i]}; its last healthcheck said: $(last_check "$s")" >&2
+          return 1 ;;
+      esac
+    done
+    [ "$n" -eq $# ] && return 0
+    if [ $((SECONDS - t0)) -ge "$timeout" ]; then
+      for i in "${!ids[@]}"; do
+        s=${*:i+1:1}
+        echo "docker-check: $s: ${states[i]}; last healthcheck: $(last_check "$s")" >&2
+      done
+      echo "docker-check: not every service healthy after $timeout s" >&2
+      return 1
+    fi
+    sleep 2
+  done
+}
+
+stage "wait until every service is healthy"
+wait_healthy 150 "${SERVICES[@]}"
+stage_done
+
+# `marble status` from the host, as a zenoh client of the compose router.
+LL=(); case "${MARBLE_LOWLATENCY,,}" in 1|true|yes|on) LL=(--lowlatency) ;; esac
+status() {  # status OUTFILE: 2 s of liveliness, health and deadline reports
+  "$MARBLE" status --json --robot "$MARBLE_ROBOT" --connect "$ROUTER" --wait 2 "${LL[@]}" >"$1" || true
+}
+# check_loop PHASE NOW.json [BEFORE.json]: every service alive on the bus, zero collisions, and the cycles
+# advancing (since BEFORE, taken a few seconds earlier: a busy machine can stall the plant for a moment);
+# prints the figures. Phase after-crash: axis1 was braked in between; recovered: axis1's efforts are on time again.
+check_loop() {
+  "$PY" - "$@" "${SERVICES[*]}" <<'PY'
+import json, sys
+
+phase, now_path, *rest = sys.argv[1:]
+services = rest[-1].split()
+before = json.load(open(rest[0])) if len(rest) == 2 else None
+now = json.load(open(now_path))
+dl, sup = now.get("deadline"), now["services"].get("supervisor", {})
+problems = []
+missing = sorted(set(services) - {"router"} - set(now["alive"]))
+if missing:
+    problems.append(f"not alive on the bus: {missing}")
+if not dl:
+    problems.append("no deadline report from the plant")
+figures = sup.get("figures", {})
+if "collisions" not in figures:
+    problems.append("no supervisor health figures")
+elif figures["collisions"] != 0:
+    problems.append(f"supervisor counts {figures['collisions']:g} collisions")
+b = before.get("deadline") if before else None
+if dl and b:
+    if dl["cycles"] <= b["cycles"]:
+        problems.append(f"cycles did not advance since the previous check ({b['cycles']} -> {dl['cycles']})")
+    if phase == "after-crash" and dl["brake"][1] <= b["brake"][1]:
+        problems.append(f"axis1 was never braked while its container was down (brake {b['brake']} -> {dl['brake']})")
+    if phase == "recovered" and dl["on_time"][1] <= b["on_time"][1]:
+        problems.append(f"axis1 answers no efforts after its restart (on time {b['on_time']} -> {dl['on_time']})")
+elif dl and before is not None:
+    problems.append("no deadline report in the previous check")
+if dl:
+    c = max(1, dl["cycles"])
+    print(f"docker-check [{phase}]: {dl['cycles']} cycles at {dl['rate_hz']:g} Hz, t = {dl['t_s']:.1f} s, "
+          f"missed {dl['cycles_missed']} ({100 * dl['cycles_missed'] / c:.1f} %), braked {dl['brake']}, "
+          f"on time {dl['on_time']}, p50/p99 {dl['latency_us']['p50']:.0f}/{dl['latency_us']['p99']:.0f} us; "
+          "supervisor: " + ", ".join(f"{k} {v:.3g}" for k, v in sorted(figures.items())) + f"; alive {now['alive']}")
+    if phase == "running" and dl["cycles_missed"] > 0.2 * c:
+        print(f"docker-check [{phase}]: NOTE: {100 * dl['cycles_missed'] / c:.0f} % of the cycles missed a deadline: "
+              "the machine is busy (no SCHED_FIFO in these containers); this step checks the deployment, "
+              "not the timing")
+if problems:
+    if dl and dl["cycles_missed"] > 0.2 * max(1, dl["cycles"]):
+        with open("/proc/loadavg") as f:
+            load = f.read().split()[0]
+        problems.append(f"NOTE: {100 * dl['cycles_missed'] / max(1, dl['cycles']):.0f} % of the cycles missed their "
+                        f"deadline (load average {load} on this machine): a starved loop is braked and safe-stopped, "
+                        "and the sweeping invader can then hit the held arm; rerun on a quieter machine")
+    sys.exit(f"docker-check [{phase}]: " + "; ".join(problems))
+PY
+}
+
+stage "loop runs (marble status over zenoh)"
+status "$WORK/s1.json"
+check_loop started "$WORK/s1.json"
+sleep 3
+status "$WORK/s2.json"
+check_loop running "$WORK/s2.json" "$WORK/s1.json"
+stage_done
+
+# `docker kill` (and `docker-compose kill`) counts as a manual stop: the engine never restarts such a container,
+# whatever its policy. A crash does: SIGKILL the axis worker's own process (the child of the container's init).
+stage "crash axis1 (SIGKILL its process): compose restarts it"
+AXIS_CID=$(cid axis1)
+RESTARTS0=$(docker inspect -f '{{.RestartCount}}' "$AXIS_CID")
+INIT_PID=$(docker inspect -f '{{.State.Pid}}' "$AXIS_CID")
+AXIS_PID=$(ps -o pid= --ppid "$INIT_PID" | head -n 1 | tr -d ' ')
+[ -n "$AXIS_PID" ] || { echo "docker-check: no process under axis1's init ($INIT_PID)" >&2; exit 1; }
+echo "docker-check: axis1 process $AXIS_PID ($(ps -o args= -p "$AXIS_PID")): SIGKILL"
+KILL_T0=$(date +%s.%N)
+kill -KILL "$AXIS_PID"
+for _ in $(seq 1 300); do
+  [ "$(docker inspect -f '{{.RestartCount}} {{.State.Running}}' "$AXIS_CID")" = "$((RESTARTS0 + 1)) true" ] && break
+  sleep 0.1
+done
+[ "$(docker inspect -f '{{.RestartCount}}' "$AXIS_CID")" -gt "$RESTARTS0" ] || { echo "docker-check: axis1 was not restarted" >&2; exit 1; }
+echo "docker-check: axis1 container restarted after $(elapsed "$KILL_T0") s"
+# back on the bus: its liveliness token again, the plant's efforts on time again
+for _ in $(seq 1 30); do
+  status "$WORK/s3.json"
+  "$PY" -c 'import json,sys; sys.exit("axis1" not in json.load(open(sys.argv[1]))["alive"])' "$WORK/s3.json" && break
+done
+echo "docker-check: axis1 alive on the bus again $(elapsed "$KILL_T0") s after the kill"
+check_loop after-crash "$WORK/s3.json" "$WORK/s2.json"
+sleep 1
+status "$WORK/s4.json"
+check_loop recovered "$WORK/s4.json" "$WORK/s3.json"
+wait_healthy 60 axis1
+stage_done
+
+stage "docker-compose down"
+DOWN_T0=$(date +%s.%N)
+docker-compose down --timeout 10 --remove-orphans
+COMPOSE_UP=0
+echo "docker-check: every container stopped and removed in $(elapsed "$DOWN_T0") s"
+LEFT=$(docker ps -aq | wc -l)
+[ "$LEFT" -eq 0 ] || { echo "docker-check: $LEFT containers left after down" >&2; exit 1; }
+stage_done

@@ -1,0 +1,154 @@
+# marble: the distributed impedance-control loop, one container per process, on one host.
+#
+#   docker-compose up          build the image (first time, about a minute) and run the invader demo; the
+#                              dashboard's ready line prints where to look, by default
+#                              http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy
+#   docker-compose down        stop and remove everything (a few seconds)
+#
+# Needs docker-compose >= 1.28 (v1) or Docker Compose v2: this file uses the Compose Specification (no
+# `version:` key) with extension fields and YAML merge keys.
+#
+# Every service uses host networking: no NAT or bridge on the real-time path (state -> axis -> effort in a
+# fraction of a millisecond), and zenoh endpoints are plain host addresses. All traffic stays on 127.0.0.1
+# unless you change the endpoints below.
+#
+# Configuration by environment (shell or a .env file beside this one), with defaults:
+#   MARBLE_ROBOT=arm1              the <robot> in marble/<robot>/... keys
+#   MARBLE_RATE=1000               axis rate, Hz (plant and supervisor)
+#   MARBLE_SCENARIO=invaders       invaders | crowd | free | soak (perception and supervisor)
+#   MARBLE_LOWLATENCY=false        zenoh low-latency transport, set on every node, router included
+#   MARBLE_RT_PRIORITY=0           SCHED_FIFO priority for the plant and the axes (e.g. 50; 0: normal scheduling);
+#                                  needs the RLIMIT_RTPRIO of deploy/compose.realtime.yml, else they say it was
+#                                  refused and run with normal scheduling
+#   MARBLE_ROUTER_HOST=127.0.0.1   where the services find the router
+#   MARBLE_ROUTER_PORT=7447        the router's port
+#   MARBLE_ROUTER_BIND=127.0.0.1   the address the router listens on (0.0.0.0 to serve other hosts)
+#   MARBLE_LISTEN=tcp/127.0.0.1:0  each service's own peer endpoint (tcp/0.0.0.0:0 across hosts)
+#   MARBLE_DASHBOARD_WEB_PORT=9090 the dashboard's web viewer (its ready line in the log prints the full address)
+#   MARBLE_DASHBOARD_GRPC_PORT=9876 the dashboard's Rerun data port
+#   MARBLE_DASHBOARD_BIND=127.0.0.1 the data port's address (0.0.0.0 to watch from another machine)
+#   MARBLE_HEALTH_INTERVAL=10s     how often each container's healthcheck runs
+#   MARBLE_IMAGE=marble:latest     the image every service runs
+# Running across several hosts: README.md, "Running across several hosts"; zenoh configs in deploy/zenoh/.
+
+x-marble: &marble
+  image: ${MARBLE_IMAGE:-marble:latest}
+  build:
+    context: .
+    dockerfile: deploy/Dockerfile
+    network: host
+  network_mode: host
+  init: true  # PID 1 forwards SIGTERM and reaps: `down` takes a second, not 10 s per container
+  restart: unless-stopped
+  stop_grace_period: 5s
+  logging:
+    driver: json-file
+    options: {max-size: 10m, max-file: "3"}
+
+# Every process joins the bus through the router; a peer also listens on a port of its own for direct links.
+x-bus-env: &bus-env
+  MARBLE_ROBOT: ${MARBLE_ROBOT:-arm1}
+  MARBLE_CONNECT: tcp/${MARBLE_ROUTER_HOST:-127.0.0.1}:${MARBLE_ROUTER_PORT:-7447}
+  MARBLE_LISTEN: ${MARBLE_LISTEN:-tcp/127.0.0.1:0}
+  MARBLE_LOWLATENCY: ${MARBLE_LOWLATENCY:-false}
+
+x-rt-env: &rt-env
+  <<: *bus-env
+  MARBLE_RT_PRIORITY: ${MARBLE_RT_PRIORITY:-0}
+
+# Healthy = the service's liveliness token is declared and it published a health message in the last
+# 3 s, as seen over the bus (deploy/healthcheck.py). Each check costs ~0.2 s of CPU (a zenoh client session):
+# with 8 services every 10 s, ~0.16 of a core, niced below the loop; MARBLE_HEALTH_INTERVAL=30s on a small machine.
+x-health: &health
+  interval: ${MARBLE_HEALTH_INTERVAL:-10s}
+  timeout: 20s  # generous: on a starved machine the check's own start-up (python, zenoh) can take seconds
+  retries: 3
+  start_period: 40s
+
+services:
+  router:
+    <<: *marble
+    command: ["python", "-m", "services.router",
+              "--listen", "tcp/${MARBLE_ROUTER_BIND:-127.0.0.1}:${MARBLE_ROUTER_PORT:-7447}"]
+    environment:
+      <<: *bus-env
+    healthcheck:
+      <<: *health
+      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "router"]
+
+  plant:
+    <<: *marble
+    command: ["python", "-m", "services.plant", "--rate", "${MARBLE_RATE:-1000}"]
+    environment:
+      <<: *rt-env
+    depends_on: [router]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "plant"]
+
+  axis0:
+    <<: *marble
+    command: ["python", "-m", "services.axis", "--axis", "0"]
+    environment:
+      <<: *rt-env
+    depends_on: [router]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "axis0"]
+
+  axis1:
+    <<: *marble
+    command: ["python", "-m", "services.axis", "--axis", "1"]
+    environment:
+      <<: *rt-env
+    depends_on: [router]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "axis1"]
+
+  axis2:
+    <<: *marble
+    command: ["python", "-m", "services.axis", "--axis", "2"]
+    environment:
+      <<: *rt-env
+    depends_on: [router]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "axis2"]
+
+  perception:
+    <<: *marble
+    command: ["python", "-m", "services.perception", "--scenario", "${MARBLE_SCENARIO:-invaders}"]
+    environment:
+      <<: *bus-env
+    depends_on: [router]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "perception"]
+
+  # Compose mode: supervises (targets -> impedance commands, deadline watch, safe stop, liveliness) but never
+  # spawns; the containers are the processes and compose restarts a dead one.
+  supervisor:
+    <<: *marble
+    command: ["python", "-m", "services.supervisor",
+              "--scenario", "${MARBLE_SCENARIO:-invaders}", "--rate", "${MARBLE_RATE:-1000}"]
+    environment:
+      <<: *bus-env
+    depends_on: [router]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "supervisor"]
+
+  dashboard:
+    <<: *marble
+    # Its ready line prints the viewer's address (another free port is taken if one of these is busy). It lowers
+    # its own priority (nice 5): it costs ~40 % of a core and is never on the real-time path.
+    command: ["python", "-m", "services.dashboard",
+              "--web-port", "${MARBLE_DASHBOARD_WEB_PORT:-9090}", "--grpc-port", "${MARBLE_DASHBOARD_GRPC_PORT:-9876}",
+              "--bind", "${MARBLE_DASHBOARD_BIND:-127.0.0.1}"]
+    environment:
+      <<: *bus-env
+    depends_on: [router]
+    healthcheck:
+      <<: *health
+      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "dashboard"]
