@@ -3,6 +3,7 @@ human can act on. Numpy only (plus the message types)."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -18,19 +19,70 @@ class Rejected(ValueError):
 
 @dataclass(frozen=True, slots=True)
 class Envelope:
-    """Configured limits that every accepted command must respect (SI units)."""
+    """Configured limits that every accepted command must respect (SI units).
+
+    Checked by the supervisor before it publishes (first line) and by every axis worker before it puts a command
+    in force and while it computes efforts (last line). The defaults leave the demo scenarios untouched (their
+    commanded forces stay below 20 N, effort steps below 21 N m per 1 ms period, speed bounds below 2.4 m/s).
+    """
 
     max_stiffness_n_per_m: float = 5000.0
     max_damping_ns_per_m: float = 500.0
     max_valley_force_n: float = 150.0
     max_valley_stiffness_n_per_m: float = 5000.0
     max_hill_height_j: float = 200.0
+    min_hill_range_m: float = 1e-3  # a hill's force scales with height / range^2: a vanishing range is a spike
     max_wall_stiffness_n_per_m: float = 2e5
     max_uniform_force_n: float = 300.0
+    max_components: int = 64  # bounds the axis's work per tick (the demo uses at most 6)
     max_ttl_s: float = 5.0
     max_clock_skew_s: float = 5.0
-    max_speed_mps: float = 3.0
+    max_speed_mps: float = 3.0  # |v0|, speed_limit_mps, and the energy bound of every command
     max_coordinate_m: float = 10.0
+    # Attractors (x0 of a non-zero stiffness, valley centres) must lie within this distance of the shoulder and
+    # above the floor (m, world frame): the arm reaches 1 m from the shoulder at 0.5 m.
+    workspace_radius_m: float = 1.1
+    workspace_floor_m: float = -0.1
+    effort_fraction: float = 1.0  # |tau_i| <= this fraction of the arm's effort limit (80 N m, 160 N m, 200 N)
+    max_effort_rate: float = 5e4  # |dtau_i/dt| per axis, N m/s (axes 0, 1) and N/s (axis 2), in simulated time
+    max_interface_force_n: float = 150.0  # |F| commanded at the end-point (ISO/TS 15066-style force limit)
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name != "workspace_floor_m" and not (math.isfinite(value) and value > 0):
+                raise ValueError(f"envelope {f.name} must be a positive finite number, got {value}")
+        if not 0 < self.effort_fraction <= 1:
+            raise ValueError(f"envelope effort_fraction must be in (0, 1], got {self.effort_fraction}")
+
+    def effort_limit(self, arm: ArmParams) -> tuple[float, float, float]:
+        """|tau_i| limit per axis (N m, N m, N)."""
+        lim = arm.effort_limit
+        f = self.effort_fraction
+        return (lim[0] * f, lim[1] * f, lim[2] * f)
+
+
+def parse_envelope(items: list[str] | tuple[str, ...], base: Envelope = Envelope()) -> Envelope:
+    """``["max_speed_mps=1.5", "max_interface_force_n=80"]`` -> an :class:`Envelope` (command-line form)."""
+    known = {f.name for f in dataclasses.fields(Envelope)}
+    changes: dict[str, float | int] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip().replace("-", "_")
+        if not sep or name not in known:
+            raise ValueError(f"envelope setting {item!r}: expected NAME=VALUE with NAME one of {sorted(known)}")
+        try:
+            changes[name] = type(getattr(base, name))(text)
+        except ValueError as exc:
+            raise ValueError(f"envelope setting {item!r}: {exc}") from None
+    return dataclasses.replace(base, **changes)  # type: ignore[arg-type]
+
+
+def envelope_arguments(env: Envelope) -> list[str]:
+    """The ``NAME=VALUE`` items that differ from the defaults (to hand an envelope to a child process)."""
+    default = Envelope()
+    return [f"{f.name}={getattr(env, f.name)!r}" for f in dataclasses.fields(Envelope)
+            if getattr(env, f.name) != getattr(default, f.name)]
 
 
 SYMMETRY_TOL = 1e-9
@@ -51,6 +103,14 @@ def _check_psd(name: str, m: T.Mat3, limit: float) -> None:
 def _check_coords(name: str, v: T.Vec3, env: Envelope) -> None:
     if max(abs(c) for c in v) > env.max_coordinate_m:
         raise Rejected(f"{name} {v} is more than {env.max_coordinate_m} m from the origin: not in this workspace")
+
+
+def _check_workspace(name: str, v: T.Vec3, env: Envelope, arm: ArmParams) -> None:
+    r = math.sqrt(v[0] * v[0] + v[1] * v[1] + (v[2] - arm.shoulder_height_m) ** 2)
+    if r > env.workspace_radius_m or v[2] < env.workspace_floor_m:
+        raise Rejected(f"{name} {tuple(v)} is outside the workspace ({r:.3f} m from the shoulder, limit "
+                       f"{env.workspace_radius_m} m; floor z = {env.workspace_floor_m} m): an attractor there "
+                       "drives the arm against its limits (check the frame: world, metres)")
 
 
 def check_version(msg: T.Message) -> None:
@@ -77,14 +137,20 @@ def check_impedance(cmd: T.ImpedanceCommand, env: Envelope = Envelope(), now_s: 
     if cmd.ttl_s > env.max_ttl_s:
         raise Rejected(f"ttl_s {cmd.ttl_s} exceeds {env.max_ttl_s} s: re-send commands instead of long TTLs")
     _check_coords("x0", cmd.x0, env)
+    if any(v != 0.0 for row in cmd.stiffness for v in row):
+        _check_workspace("x0 (the spring's rest point)", cmd.x0, env, arm)
     _check_psd("stiffness K", cmd.stiffness, env.max_stiffness_n_per_m)
     _check_psd("damping B", cmd.damping, env.max_damping_ns_per_m)
     if math.hypot(*cmd.v0) > env.max_speed_mps:
         raise Rejected(f"|v0| {math.hypot(*cmd.v0):.3f} m/s exceeds the speed envelope {env.max_speed_mps} m/s")
+    if len(cmd.fields) > env.max_components:
+        raise Rejected(f"{len(cmd.fields)} field components exceed the envelope's {env.max_components}: "
+                       "merge hills or drop far-away ones")
     for i, c in enumerate(cmd.fields):
         where = f"fields[{i}] ({c.__class__.__name__.lower()})"
         if isinstance(c, T.Valley):
             _check_coords(f"{where}.centre", c.centre, env)
+            _check_workspace(f"{where}.centre", c.centre, env, arm)
             if c.k > env.max_valley_stiffness_n_per_m:
                 raise Rejected(f"{where}.k {c.k} exceeds {env.max_valley_stiffness_n_per_m} N/m")
             if c.fmax > env.max_valley_force_n:
@@ -93,19 +159,41 @@ def check_impedance(cmd: T.ImpedanceCommand, env: Envelope = Envelope(), now_s: 
             _check_coords(f"{where}.centre", c.centre, env)
             if c.height > env.max_hill_height_j:
                 raise Rejected(f"{where}.height {c.height} exceeds {env.max_hill_height_j} J")
+            if c.range < env.min_hill_range_m:
+                raise Rejected(f"{where}.range {c.range} m is below {env.min_hill_range_m} m: the hill's force "
+                               "grows as height / range^2; give the obstacle's real size plus a margin")
         elif isinstance(c, T.Wall):
             if math.hypot(*c.normal) < 1e-9:
                 raise Rejected(f"{where}.normal must be a non-zero vector")
+            if abs(c.offset) > env.max_coordinate_m:
+                raise Rejected(f"{where}.offset {c.offset} m puts the plane outside this workspace")
             if c.k > env.max_wall_stiffness_n_per_m:
                 raise Rejected(f"{where}.k {c.k} exceeds {env.max_wall_stiffness_n_per_m} N/m")
         elif isinstance(c, T.Uniform) and math.hypot(*c.force) > env.max_uniform_force_n:
             raise Rejected(f"{where}.force magnitude exceeds {env.max_uniform_force_n} N")
     if cmd.effort_limit is not None:
-        for i, (lim, arm_lim) in enumerate(zip(cmd.effort_limit, arm.effort_limit, strict=True)):
-            if not 0 < lim <= arm_lim:
-                raise Rejected(f"effort_limit[{i}] {lim} must be in (0, {arm_lim}] (the arm's limit)")
+        for i, (lim, top) in enumerate(zip(cmd.effort_limit, env.effort_limit(arm), strict=True)):
+            if not 0 < lim <= top:
+                raise Rejected(f"effort_limit[{i}] {lim} must be in (0, {top}] (the arm's and the envelope's limit)")
     if cmd.speed_limit_mps is not None and cmd.speed_limit_mps > env.max_speed_mps:
         raise Rejected(f"speed_limit_mps {cmd.speed_limit_mps} exceeds the envelope {env.max_speed_mps} m/s")
+
+
+def speed_limit(cmd: T.ImpedanceCommand, env: Envelope = Envelope()) -> float:
+    """The top end-point speed a command may allow (m/s): its own ``speed_limit_mps``, within the envelope's."""
+    if cmd.speed_limit_mps is None:
+        return env.max_speed_mps
+    return min(cmd.speed_limit_mps, env.max_speed_mps)
+
+
+def check_speed_bound(cmd: T.ImpedanceCommand, bound_mps: float, env: Envelope = Envelope()) -> None:
+    """Refuse a command whose energy bound (``marble.core.energy``, from the state it takes effect in) exceeds
+    the speed limit: with no external source the end-point can never move faster than that bound."""
+    limit = speed_limit(cmd, env)
+    if not bound_mps <= limit:  # also refuses a NaN bound
+        raise Rejected(f"command {cmd.seq} would allow {bound_mps:.3f} m/s (energy bound from the current state) "
+                       f"> the speed limit {limit:.3f} m/s: lower the valley force, stiffness or hill heights "
+                       "near the arm, or slow the arm down first")
 
 
 def reachable(target: T.Vec3, arm: ArmParams = ArmParams(), margin_m: float = 0.0) -> str | None:
@@ -130,8 +218,13 @@ def check_task(task: T.TaskCommand, env: Envelope = Envelope(), now_s: float | N
     why = reachable(task.target, arm)
     if why:
         raise Rejected(why)
-    if task.kind == "hold" and (task.force_tol_n is None or task.position_tol_m is None):
-        raise Rejected("a 'hold' task needs force_tol_n and position_tol_m (k_opt = Ftol/Xtol)")
+    if task.kind == "hold":
+        if task.force_tol_n is None or task.position_tol_m is None:
+            raise Rejected("a 'hold' task needs force_tol_n and position_tol_m (k_opt = Ftol/Xtol)")
+        k = task.force_tol_n / task.position_tol_m
+        if k > env.max_stiffness_n_per_m:
+            raise Rejected(f"hold: force_tol_n / position_tol_m = {k:.6g} N/m exceeds the envelope's stiffness "
+                           f"{env.max_stiffness_n_per_m} N/m: loosen a tolerance")
     if task.kind == "manipulate" and (task.admittance is None or task.weight is None):
         raise Rejected("a 'manipulate' task needs admittance and weight (Z = p Y)")
     if task.kind == "transport" and task.admittance is None:
@@ -143,5 +236,10 @@ def check_task(task: T.TaskCommand, env: Envelope = Envelope(), now_s: float | N
 def check_invaders(msg: T.Invaders, env: Envelope = Envelope(), now_s: float | None = None) -> None:
     check_version(msg)
     check_stamp(msg.stamp_s, now_s, env)
+    if len(msg.invaders) >= env.max_components:
+        raise Rejected(f"{len(msg.invaders)} invaders: one hill each would exceed the envelope's "
+                       f"{env.max_components} field components; merge them")
     for i, inv in enumerate(msg.invaders):
         _check_coords(f"invaders[{i}].position", inv.position, env)
+        if inv.radius > env.max_coordinate_m:
+            raise Rejected(f"invaders[{i}].radius {inv.radius} m is larger than the workspace")

@@ -4,21 +4,51 @@ Reads ``marble/<robot>/command/impedance`` (ImpedanceCommand) and ``marble/<robo
 writes ``marble/<robot>/effort/<axis>`` (AxisEffort, one per state, answered inside the state callback for
 the lowest latency), ``marble/<robot>/health/axis<axis>``, ``marble/<robot>/error``; liveliness token
 ``marble/<robot>/alive/axis<axis>``.
+
+The last line of the safety envelope (:mod:`services.axis.envelope`): a command is refused unless it passes
+:func:`~marble.messages.validate.check_impedance` and its energy bound from the last state is within the speed
+limit; every effort is limited in interface force, magnitude and rate. A refused command is reported on the
+error key and the command in force stays in force; an accepted one is acknowledged at once by a health message
+carrying its seq (and then by every effort that applies it).
+
+Fault injection for tests (:class:`AxisFault`, off by default): drop or delay a fraction of the efforts for a
+while, to exercise the plant's deadline monitoring and the supervisor's safe stop.
 """
 
 from __future__ import annotations
 
+import random
 import time
 from dataclasses import dataclass, field
 
-from marble.core.arm import ArmParams
+from marble.core.arm import ArmParams, min_end_point_mass
 from marble.messages import keys
 from marble.messages import types as T
+from marble.messages.boundary import HotDecoder
 from marble.messages.codec import Decoder, encode
-from marble.messages.validate import Envelope, check_impedance
+from marble.messages.validate import Envelope, Rejected, check_impedance, check_speed_bound
 from marble.runtime.bus import Bus, Sample
 from marble.runtime.service import CommonConfig, ServiceShell
+from services.axis.envelope import Limiter, speed_bound
 from services.axis.step import ActiveCommand, AxisParams, compile_command, step
+
+
+@dataclass(frozen=True, slots=True)
+class AxisFault:
+    """Test hook: while active, drop ``drop_fraction`` of the efforts and delay the others by ``delay_us``.
+
+    Active from ``after_s`` to ``after_s + for_s`` (wall seconds after the first state; ``for_s=None``: for ever).
+    """
+
+    drop_fraction: float = 0.0
+    delay_us: float = 0.0
+    seed: int = 0
+    after_s: float = 0.0
+    for_s: float | None = None
+
+    @property
+    def enabled(self) -> bool:
+        return self.drop_fraction > 0.0 or self.delay_us > 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -27,6 +57,32 @@ class AxisConfig:
     common: CommonConfig = field(default_factory=CommonConfig)
     arm: ArmParams = field(default_factory=ArmParams)
     envelope: Envelope = field(default_factory=Envelope)
+    fault: AxisFault = field(default_factory=AxisFault)
+
+
+class _FaultInjector:
+    def __init__(self, fault: AxisFault) -> None:
+        self.fault = fault
+        self._rng = random.Random(fault.seed)
+        self._start: float | None = None
+        self.dropped = 0
+        self.delayed = 0
+
+    def drop(self) -> bool:
+        """Called once per effort: True to drop it; sleeps first when it is to be delayed."""
+        now = time.monotonic()
+        if self._start is None:
+            self._start = now
+        t = now - self._start - self.fault.after_s
+        if t < 0.0 or (self.fault.for_s is not None and t > self.fault.for_s):
+            return False
+        if self._rng.random() < self.fault.drop_fraction:
+            self.dropped += 1
+            return True
+        if self.fault.delay_us > 0.0:
+            self.delayed += 1
+            time.sleep(self.fault.delay_us * 1e-6)
+        return False
 
 
 class AxisWorker:
@@ -39,36 +95,75 @@ class AxisWorker:
         self.active: ActiveCommand | None = None
         self.answered = 0
         self.holding = True
+        self.refused = 0  # commands refused by the envelope's speed bound
+        self.limiter = Limiter(self.params, config.envelope)
+        self._arm_limit = config.arm.effort_limit[config.axis]
+        self._m_min = min_end_point_mass(config.arm)
+        self._state: T.PlantState | None = None  # the last state: the energy bound of a new command starts there
+        self._unchecked: T.ImpedanceCommand | None = None  # accepted before any state: checked at the first one
+        self._fault = _FaultInjector(config.fault) if config.fault.enabled else None
         self._commands = Decoder(
             T.ImpedanceCommand, lambda c: check_impedance(c, config.envelope, time.time(), config.arm)
         )
-        self._states = Decoder(T.PlantState)
+        self._states = HotDecoder(shell.boundary, T.PlantState)
         self._pub = shell.bus.publisher(keys.effort(shell.robot, config.axis), realtime=True)
+        self._cmd_key = keys.impedance(shell.robot)
         self._subs = [
-            shell.bus.subscribe(keys.impedance(shell.robot), self.on_command),
+            shell.bus.subscribe(self._cmd_key, self.on_command),
             shell.bus.subscribe(keys.state(shell.robot), self.on_state, realtime=True),
         ]
 
     def on_command(self, sample: Sample) -> None:
         cmd = self.shell.boundary.decode(self._commands, sample.key, sample.payload, sample.encoding)
-        if cmd is not None:  # a re-sent command (same seq) refreshes its time-to-live
-            self.active = compile_command(cmd, time.monotonic(), self.params)
-            self.shell.cmd_seq = cmd.seq
+        if cmd is None:
+            return
+        active = compile_command(cmd, time.monotonic(), self.params)  # a re-sent seq refreshes its time-to-live
+        state = self._state
+        if state is not None and not self._within_speed_limit(cmd, active, state):
+            return
+        self._unchecked = cmd if state is None else None
+        self.active = active
+        self.shell.cmd_seq = cmd.seq
+        # the acknowledgement goes out at once: a command replaced within one tick is never echoed by an effort
+        if not self.shell.stop.is_set():
+            self.shell.publish_health("ok", f"command {cmd.seq} accepted: in force", self.status()[2])
+
+    def _within_speed_limit(self, cmd: T.ImpedanceCommand, active: ActiveCommand, state: T.PlantState) -> bool:
+        """The energy bound of ``cmd`` from ``state``; refuse (report, keep the command in force) above the limit."""
+        try:
+            check_speed_bound(cmd, speed_bound(active.field, state.q, state.qd, self.params.arm, self._m_min),
+                              self.config.envelope)
+        except Rejected as exc:
+            self.refused += 1
+            self.shell.boundary.reject(self._cmd_key, str(exc), cmd.seq)
+            return False
+        return True
 
     def on_state(self, sample: Sample) -> None:
         t0 = time.perf_counter()
-        state = self.shell.boundary.decode(self._states, sample.key, sample.payload, sample.encoding)
+        state = self._states.decode(sample.key, sample.payload, sample.encoding)
         if state is None:
             return
-        out = step(self.active, state.q, state.qd, time.monotonic(), self.params)
+        self._state = state
+        active = self.active
+        if self._unchecked is not None:  # rare: a command that arrived before the first state
+            cmd, self._unchecked = self._unchecked, None
+            if active is not None and active.seq == cmd.seq and not self._within_speed_limit(cmd, active, state):
+                self.active = active = None
+                self.shell.cmd_seq = -1
+        out = step(active, state.q, state.qd, time.monotonic(), self.params)
         self.holding = out.holding
+        limit = active.effort_limit if active is not None and not out.holding else self._arm_limit
+        tau = self.limiter.apply(out, state.q, state.qd, state.t_s, limit)
+        if self._fault is not None and self._fault.drop():
+            return
         compute_us = (time.perf_counter() - t0) * 1e6
         self._pub.put(
             encode(
                 T.AxisEffort(
                     axis=self.params.axis,
                     seq=state.seq,
-                    tau=out.tau,
+                    tau=tau,
                     compute_us=compute_us,
                     cmd_seq=out.cmd_seq,
                     holding=out.holding,
@@ -78,11 +173,17 @@ class AxisWorker:
         self.answered += 1
 
     def status(self) -> tuple[T.Status, str, dict[str, float]]:
+        lim = self.limiter
+        figures = {"answered": float(self.answered), "refused_speed": float(self.refused),
+                   "force_limited": float(lim.force_limited), "rate_limited": float(lim.rate_limited),
+                   "max_force_n": lim.max_force_n}
+        if self._fault is not None:
+            figures.update(fault_dropped=float(self._fault.dropped), fault_delayed=float(self._fault.delayed))
         if self.active is None:
-            return "holding", "no impedance command yet: holding (damping only)", {"answered": self.answered}
+            return "holding", "no impedance command yet: holding (damping only)", figures
         if self.holding:
-            return "holding", f"command {self.active.seq} expired: holding (damping only)", {"answered": self.answered}
-        return "ok", f"command {self.active.seq} in force", {"answered": self.answered}
+            return "holding", f"command {self.active.seq} expired: holding (damping only)", figures
+        return "ok", f"command {self.active.seq} in force", figures
 
     def close(self) -> None:
         for s in self._subs:

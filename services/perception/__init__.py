@@ -7,15 +7,13 @@ Reads ``marble/<robot>/observe`` (for the simulated clock, so lockstep runs repl
 
 from __future__ import annotations
 
-import contextlib
 import threading
 from dataclasses import dataclass, field
-
-import msgspec
 
 from marble import scenarios
 from marble.messages import keys
 from marble.messages import types as T
+from marble.messages.boundary import HotDecoder
 from marble.messages.codec import encode
 from marble.runtime.bus import Bus, Latest, Sample
 from marble.runtime.service import CommonConfig, ServiceShell
@@ -47,21 +45,22 @@ def run(config: PerceptionConfig, shell: ServiceShell, stop: threading.Event) ->
     scenario = scenarios.SCENARIOS[config.scenario]
     if config.n_random is not None:
         scenario = scenarios.Scenario(**{**scenario.__dict__, "n_random": config.n_random})
-    latest: Latest[Sample] = Latest()
-    sub = shell.bus.subscribe(keys.observe(shell.robot), latest)
+    latest: Latest[T.PlantState] = Latest()
+    decoder = HotDecoder(shell.boundary, T.PlantState)
+
+    def on_observe(sample: Sample) -> None:  # decoded at arrival: every bad sample is reported, not just the last
+        st = decoder.decode(sample.key, sample.payload, sample.encoding)
+        if st is not None:
+            latest.put(st)
+
+    sub = shell.bus.subscribe(keys.observe(shell.robot), on_observe)
     pub = shell.bus.publisher(keys.invaders(shell.robot))
-    decoder = msgspec.msgpack.Decoder(T.PlantState)
     period = 1.0 / config.rate_hz
     last_t, seq = -1.0, 0
     try:
         while not stop.is_set():
-            sample = latest.wait(period)  # wakes with the observed state (~100 Hz), or idles at the rate
-            t_sim = last_t if sample is None else None
-            if sample is not None:
-                with contextlib.suppress(msgspec.MsgspecError):
-                    t_sim = decoder.decode(sample.payload).t_s
-            if t_sim is None:
-                continue
+            state = latest.wait(period)  # wakes with the observed state (~100 Hz), or idles at the rate
+            t_sim = last_t if state is None else state.t_s
             if seq == 0 or t_sim >= last_t + period or t_sim < last_t:
                 pub.put(encode(invaders_message(scenario, max(t_sim, 0.0), seq, time.time())))
                 last_t, seq = t_sim, seq + 1

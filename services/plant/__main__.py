@@ -4,6 +4,7 @@ import argparse
 import sys
 from collections.abc import Callable
 
+from marble.core.arm import ArmParams
 from marble.runtime.service import add_common_arguments, common_config_from_args
 from services.plant.service import PlantConfig, main
 
@@ -30,8 +31,12 @@ parser.add_argument("--noise", type=float, default=0.0, help="white-noise end-po
 parser.add_argument("--seed", type=int, default=0, help="noise seed")
 parser.add_argument("--noise-direction", type=floats(3), default=None, metavar="DX,DY,DZ",
                     help="apply the noise along this world direction only (normalised; default: isotropic)")
+parser.add_argument("--slide-mass", type=float, default=ArmParams().slide_mass_kg, metavar="KG",
+                    help="mass of the sliding link (the radial axis' end-point mass), kg (default: %(default)s)")
 add_common_arguments(parser, realtime=True)
 args = parser.parse_args()
+if not 0.0 < args.slide_mass < 1e3:
+    parser.error("--slide-mass must be in (0, 1000) kg")
 direction = None
 if args.noise_direction is not None:
     norm = sum(c * c for c in args.noise_direction) ** 0.5
@@ -39,6 +44,7 @@ if args.noise_direction is not None:
         parser.error("--noise-direction must be a non-zero vector")
     direction = tuple(c / norm for c in args.noise_direction)
 wall = None if args.wall is None else (tuple(args.wall[:3]), args.wall[3], args.wall[4])
-sys.exit(main(PlantConfig(common=common_config_from_args(args), rate_hz=args.rate, clock=args.clock,
+sys.exit(main(PlantConfig(common=common_config_from_args(args), arm=ArmParams(slide_mass_kg=args.slide_mass),
+                          rate_hz=args.rate, clock=args.clock,
                           duration_s=args.duration, q0=args.q0, wall=wall, noise_strength=args.noise,
                           noise_seed=args.seed, noise_direction=direction)))

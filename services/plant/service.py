@@ -28,6 +28,7 @@ import numpy as np
 from marble.core import arm as arm_model
 from marble.messages import keys
 from marble.messages import types as T
+from marble.messages.boundary import Boundary, HotDecoder
 from marble.messages.codec import encode
 from marble.runtime.bus import Sample
 from marble.runtime.service import CommonConfig, ServiceShell
@@ -58,8 +59,11 @@ class PlantConfig:
 class EffortGather:
     """Bus callback that collects the efforts answering the current state (runs on bus threads)."""
 
-    def __init__(self, monitor: DeadlineMonitor) -> None:
-        self._decoder = msgspec.msgpack.Decoder(T.AxisEffort)
+    def __init__(self, monitor: DeadlineMonitor, boundary: Boundary | None = None) -> None:
+        # the success path is one typed decode and a version compare; a bad effort (rare) goes through the
+        # boundary, which says why, counts it and reports it on the error key
+        self._fast = msgspec.msgpack.Decoder(T.AxisEffort).decode
+        self._decoder = HotDecoder(boundary if boundary is not None else Boundary("plant"), T.AxisEffort)
         self._lock = threading.Lock()
         self._all = threading.Event()
         self._seq = -1
@@ -78,10 +82,14 @@ class EffortGather:
 
     def __call__(self, sample: Sample) -> None:
         try:
-            e = self._decoder.decode(sample.payload)
-        except msgspec.MsgspecError:
-            self.rejected += 1
-            return
+            e = self._fast(sample.payload)
+        except Exception:
+            e = None
+        if e is None or e.version != T.VERSION:
+            e = self._decoder.decode(sample.key, sample.payload, sample.encoding)
+            if e is None:
+                self.rejected += 1
+                return
         now = time.perf_counter()
         complete = False
         with self._lock:
@@ -122,7 +130,7 @@ class PlantLoop:
             wall = WallSpec(normal=unit, offset_m=offset, stiffness_n_per_m=k)
         self.plant = ArmPlant(config.arm, self.period_s, q0=config.q0, wall=wall)
         self.monitor = DeadlineMonitor(reuse=config.reuse)
-        self.gather = EffortGather(self.monitor)
+        self.gather = EffortGather(self.monitor, shell.boundary)
         self.rng = np.random.default_rng(config.noise_seed)
         robot = shell.robot
         self._state_pub = shell.bus.publisher(keys.state(robot), realtime=True)
@@ -131,6 +139,7 @@ class PlantLoop:
         self._sub = shell.bus.subscribe(keys.effort(robot, "*"), self.gather, realtime=True)
         self.last_tau = [0.0, 0.0, 0.0]
         self.cmd_seq = -1
+        self.applied_tau = (0.0, 0.0, 0.0)
         self.f_ext = (0.0, 0.0, 0.0)
         self.finished = threading.Event()
         self.failed: BaseException | None = None
@@ -161,6 +170,7 @@ class PlantLoop:
             f_contact=tuple(p.f_contact_world.tolist()),
             f_ext=self.f_ext,
             cmd_seq=self.cmd_seq,
+            tau=self.applied_tau,
         )
         payload = encode(msg)
         t = time.perf_counter()
@@ -228,6 +238,7 @@ class PlantLoop:
                 d = cfg.noise_direction
                 self.f_ext = (a * d[0], a * d[1], a * d[2])
         self.plant.step(tau, self.f_ext)
+        self.applied_tau = (tau[0], tau[1], tau[2])
         self._open_k = -1
         self.closed = k + 1
         if self.closed % self._reports_every == 0:
@@ -313,10 +324,11 @@ class PlantLoop:
         with self._cycle_lock:
             self._open_chain(0)
         while not self._done(stop):
+            self._progress.clear()  # first: a set() left over from an earlier cycle must not count as progress
             before = self.closed
-            self._progress.wait(self.config.lockstep_timeout_s)
-            self._progress.clear()
-            if self.closed == before and not self._done(stop):
+            if not self._progress.wait(self.config.lockstep_timeout_s) and self.closed == before and not self._done(
+                stop
+            ):
                 with self._cycle_lock:  # nobody answered in time: fallbacks, then the next state
                     if self._open_k >= 0 and self._close(self._open_k) and not self._done(stop):
                         self._open_chain(self.closed)

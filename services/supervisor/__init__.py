@@ -1,8 +1,9 @@
 """Supervisor (asyncio, one task group): tasks -> impedance commands, process supervision, safe mode, report.
 
 Reads ``marble/<robot>/observe``, ``.../invaders``, ``.../deadline``, ``.../command/task`` (TaskCommand from any
-client), liveliness ``marble/<robot>/alive/*``; writes ``marble/<robot>/command/impedance`` (ImpedanceCommand,
-re-published every 20 ms of simulated time with a time-to-live), ``.../health/supervisor``, ``.../error``.
+client), ``.../error`` (every service's rejections, for the report), liveliness ``marble/<robot>/alive/*``;
+writes ``marble/<robot>/command/impedance`` (ImpedanceCommand, re-published every 20 ms of simulated time with
+a time-to-live), ``.../health/supervisor``, ``.../error``.
 
 Embedded (``marble up``): it also starts the router and every service as child processes and restarts the ones
 that die. In compose mode (``spawn=False``) the containers are the processes: it supervises, never spawns.
@@ -12,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import json
 import math
 import signal
@@ -24,10 +26,18 @@ from typing import Literal
 import numpy as np
 
 from marble import scenarios
+from marble.core import arm as arm_model
 from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.codec import Decoder, encode
-from marble.messages.validate import Envelope, check_task
+from marble.messages.validate import (
+    Envelope,
+    Rejected,
+    check_impedance,
+    check_speed_bound,
+    check_task,
+    envelope_arguments,
+)
 from marble.runtime.bridge import AsyncSubscription
 from marble.runtime.bus import Sample
 from marble.runtime.service import CommonConfig, ServiceShell
@@ -61,6 +71,8 @@ class SupervisorConfig:
     log_dir: Path | None = None
     policy: policy.PolicyParams = field(default_factory=policy.PolicyParams)
     extra_service_args: tuple[str, ...] = ()
+    envelope: Envelope = field(default_factory=Envelope)  # checked here first, handed to the axis workers
+    envelope_speed_margin: float = 0.95  # refuse own commands above this fraction of the speed limit
     rt_cpus: str = ""  # pin the plant and the axes to these CPUs (e.g. "1")
 
 
@@ -69,7 +81,7 @@ class Supervisor:
         self.config = config
         self.shell = shell
         self.scenario = scenarios.SCENARIOS[config.scenario]
-        self.monitor = Monitor()
+        self.monitor = Monitor(shell.boundary, config.envelope)
         robot = shell.robot
         bus = shell.bus
         self._cmd_pub = bus.publisher(keys.impedance(robot))
@@ -77,9 +89,16 @@ class Supervisor:
             bus.subscribe(keys.observe(robot), self.monitor.on_state),
             bus.subscribe(keys.invaders(robot), self.monitor.on_invaders),
             bus.subscribe(keys.deadline(robot), self.monitor.on_deadline),
+            bus.subscribe(keys.error(robot), self.monitor.on_error),
             bus.watch_liveliness(keys.alive(robot, "*"), self.monitor.on_liveliness),
         ]
-        self._task_decoder = Decoder(T.TaskCommand, lambda t: check_task(t, Envelope(), time.time(), config.policy.arm))
+        self._task_decoder = Decoder(
+            T.TaskCommand, lambda t: check_task(t, config.envelope, time.time(), config.policy.arm)
+        )
+        self.envelope_refusals = 0  # own commands replaced by a safe stop because they left the envelope
+        self._refusing = False
+        env = config.envelope  # the first line is a little stricter on speed: the axes bound from a newer state
+        self._speed_envelope = dataclasses.replace(env, max_speed_mps=env.max_speed_mps * config.envelope_speed_margin)
         self.seq = 0
         self.target_index = 0
         self.targets_reached = 0
@@ -144,6 +163,34 @@ class Supervisor:
             self.shell.task_seq = task.seq
             self.shell.publish_health(*self.status())  # the acknowledgement goes out at once
 
+    def _check_interface_force(self, st: T.PlantState) -> None:
+        """Measured interface force above the envelope's limit: safe stop (released like a deadline one)."""
+        fc = st.f_contact
+        force = math.sqrt(fc[0] ** 2 + fc[1] ** 2 + fc[2] ** 2)
+        if force <= self.config.envelope.max_interface_force_n:
+            return
+        self._healthy_since = time.monotonic()
+        if not self.safe_mode:
+            self.safe_mode = True
+            self.safe_stops += 1
+            print(f"supervisor: interface force {force:.1f} N > {self.config.envelope.max_interface_force_n} N: "
+                  "safe stop", flush=True)
+
+    def _within_envelope(self, cmd: T.ImpedanceCommand, bound: float, now: float) -> bool:
+        """First line of the safety envelope: what fails here the axis workers would refuse."""
+        env = self.config.envelope
+        try:
+            check_impedance(cmd, env, now, self.config.policy.arm)
+            check_speed_bound(cmd, bound, self._speed_envelope)
+        except Rejected as exc:
+            self.envelope_refusals += 1
+            if not self._refusing:
+                print(f"supervisor: own command outside the envelope, safe stop instead: {exc}", flush=True)
+            self._refusing = True
+            return False
+        self._refusing = False
+        return True
+
     def _check_deadlines(self) -> None:
         dl = self.monitor.deadline
         if dl is None:
@@ -162,13 +209,23 @@ class Supervisor:
                 print("supervisor: axes healthy again: resuming", flush=True)
         self._last_brakes = dl.brake
 
+    def _safe_stop(self, st: T.PlantState, invaders: list[T.Invader], q: np.ndarray, qd: np.ndarray,
+                   now: float) -> T.ImpedanceCommand:
+        p = self.config.policy
+        kinetic = arm_model.kinetic_energy(q, qd, p.arm)
+        return policy.safe_stop_command(self.seq, now, st.x, p, invaders, kinetic)
+
     def command(self) -> None:
         """Re-command when 20 ms of simulated time have passed since the last command."""
         st = self.monitor.state
+        if st is not None and st.t_s < self.last_cmd_t:  # a restarted plant: its clock starts again
+            self.last_cmd_t = -math.inf
+            self.target_started_t = st.t_s
         if st is None or st.t_s - self.last_cmd_t < self.config.command_period_s:
             return
         self.last_cmd_t = st.t_s
         self._check_deadlines()
+        self._check_interface_force(st)
         self._advance_targets(st)
         q, qd = np.asarray(st.q), np.asarray(st.qd)
         p = self.config.policy
@@ -178,16 +235,15 @@ class Supervisor:
         invaders = list(inv.invaders) if inv is not None else []
         task = self.client_task
         if self.safe_mode:
-            cmd, bound = (
-                policy.safe_stop_command(self.seq, now, st.x, p),
-                policy.command_bound(policy.safe_stop_command(self.seq, now, st.x, p), q, qd, p),
-            )
+            cmd = self._safe_stop(st, invaders, q, qd, now)
+            bound = policy.command_bound(cmd, q, qd, p)
             self.mode = "safe_stop"
         elif task is not None and task.kind == "hold":
             assert task.force_tol_n is not None and task.position_tol_m is not None
             cmd, bound = policy.hold_command(
                 self.seq, now, task.target, q, qd, task.force_tol_n, task.position_tol_m, task.velocity_tol_mps, p
             )
+            self.choice = policy.describe_choice(cmd, q, p)
             self.mode = "hold"
         else:
             damping = None
@@ -205,6 +261,10 @@ class Supervisor:
                 label=f"reach target {self.target_index + 1}",
             )
             self.mode = "reach"
+        if not self.safe_mode and not self._within_envelope(cmd, bound, now):
+            cmd = self._safe_stop(st, invaders, q, qd, now)
+            bound = policy.command_bound(cmd, q, qd, p)
+            self.mode = "safe_stop (envelope)"
         self.monitor.add_bound(cmd.seq, bound)
         self._cmd_pub.put(encode(cmd))
         self.shell.cmd_seq = cmd.seq
@@ -216,6 +276,7 @@ class Supervisor:
             "max_speed_mps": self.monitor.max_speed,
             "speed_bound_mps": self.monitor.max_bound,
             "safe_stops": float(self.safe_stops),
+            "envelope_refusals": float(self.envelope_refusals),
         }
         if math.isfinite(self.monitor.min_clearance):
             figures["min_clearance_m"] = self.monitor.min_clearance
@@ -242,15 +303,20 @@ def service_children(config: SupervisorConfig) -> list[Child]:
     perception = ["--scenario", config.scenario]
     if config.invaders is not None:
         perception += ["--invaders", str(config.invaders)]
-    rt = ["--rt-priority", str(config.common.realtime_priority)] if config.common.realtime_priority > 0 else []
+    # SCHED_FIFO only when paced by the wall clock: a lockstep loop runs flat out and at real-time priority it
+    # would starve everything else on the machine
+    fifo = config.common.realtime_priority > 0 and config.clock == "realtime"
+    rt = ["--rt-priority", str(config.common.realtime_priority)] if fifo else []
     if config.rt_cpus:
         rt += ["--cpus", config.rt_cpus]
-    children = [Child(f"axis{i}", python_module("services.axis", "--axis", str(i), *rt, *common)) for i in range(3)]
+    env = [a for item in envelope_arguments(config.envelope) for a in ("--envelope", item)]
+    children = [Child(f"axis{i}", python_module("services.axis", "--axis", str(i), *rt, *env, *common))
+                for i in range(3)]
     children.append(Child("perception", python_module("services.perception", *perception, *common)))
-    children.append(Child("plant", python_module("services.plant", *plant, *rt, *common), restart=True))
     if config.dashboard:
         dash = ["--rrd", str(config.rrd_path)] if config.rrd_path else []
         children.append(Child("dashboard", python_module("services.dashboard", *dash, *common)))
+    children.append(Child("plant", python_module("services.plant", *plant, *rt, *common), restart=True))
     return children
 
 
@@ -262,6 +328,9 @@ def report(sup: Supervisor, children: Children, wall_s: float) -> dict[str, obje
     lat = dl.latency_total_us if dl else T.Latency()
     restarts = {c.name: c.restarts for c in children.children.values() if c.restarts}
     recovery = [r for c in children.children.values() for r in c.recovery_s]
+    # rejected messages of every service: the error reports seen on the error key (exact, immediate, and they
+    # survive a restart of the reporting service, unlike its Health.rejected), plus this service's own count
+    rejected_by_service, rejected_by_key = m.errors.totals()
     return {
         "scenario": sup.config.scenario,
         "clock": sup.config.clock,
@@ -288,7 +357,11 @@ def report(sup: Supervisor, children: Children, wall_s: float) -> dict[str, obje
         "restarts": sum(restarts.values()),
         "restarts_by_service": restarts,
         "recovery_s": recovery,
-        "rejected_messages": sup.shell.boundary.rejected,
+        "rejected_messages": sum(rejected_by_service.values()),
+        "rejected_by_service": rejected_by_service,
+        "rejected_by_key": rejected_by_key,
+        "envelope_refusals": sup.envelope_refusals,
+        "max_interface_force_n": m.max_interface_force,
         "commands_sent": sup.seq,
         "realtime_factor": (dl.t_s / wall_s) if dl and wall_s > 0 else 0.0,
     }
@@ -367,12 +440,16 @@ async def run(config: SupervisorConfig) -> dict[str, object]:
                     restart=True,
                 )
             )
-        with ServiceShell(config.common, "supervisor") as shell:
+        # the supervisor itself runs at normal priority (its children would inherit SCHED_FIFO)
+        own = dataclasses.replace(config.common, realtime_priority=0, cpus=())
+        with ServiceShell(own, "supervisor") as shell:
             sup = Supervisor(config, shell)
             try:
                 if config.spawn:
                     for child in service_children(config):
                         await children.start(child)
+                        if child.name == "dashboard" and " open " in child.ready_line:
+                            print(f"dashboard: open {child.ready_line.split(' open ', 1)[1]}", flush=True)
                 shell.announce(f"scenario {config.scenario}")
                 started = time.monotonic()
                 async with asyncio.TaskGroup() as tg:

@@ -1,19 +1,23 @@
-"""What the supervisor watches, fed by bus callbacks: states, invaders, deadline reports, liveliness.
+"""What the supervisor watches, fed by bus callbacks: states, invaders, deadline reports, error reports,
+liveliness.
 
-Bus callbacks only decode and update plain fields (cheap, no asyncio); the supervisor's loop reads them.
-Run figures for the report (top speed against the energy bound, clearance, collisions) are accumulated at
-the full state rate here.
+Bus callbacks only decode and update plain fields (cheap, no asyncio); the supervisor's loop reads them. Every
+sample is decoded through the supervisor's boundary: one that fails is counted, reported on the error key and
+dropped, and the last good value stays. Run figures for the report (top speed against the energy bound,
+clearance, collisions, the largest interface force, rejected messages of every service) are accumulated here.
 """
 
 from __future__ import annotations
 
 import math
 import threading
+import time
 from collections import OrderedDict
 
-import msgspec
-
 from marble.messages import types as T
+from marble.messages.boundary import Boundary, ErrorTally, HotDecoder
+from marble.messages.codec import Decoder
+from marble.messages.validate import Envelope, check_invaders
 from marble.runtime.bus import Sample
 from services.supervisor.policy import clearance
 
@@ -21,10 +25,12 @@ BOUND_TOLERANCE = 1.02  # discretisation (zero-order hold at the axis rate) and 
 
 
 class Monitor:
-    def __init__(self) -> None:
-        self._state_dec = msgspec.msgpack.Decoder(T.PlantState)
-        self._inv_dec = msgspec.msgpack.Decoder(T.Invaders)
-        self._dl_dec = msgspec.msgpack.Decoder(T.DeadlineReport)
+    def __init__(self, boundary: Boundary | None = None, envelope: Envelope = Envelope()) -> None:
+        self.boundary = boundary if boundary is not None else Boundary("supervisor")
+        self._state_dec = HotDecoder(self.boundary, T.PlantState)
+        self._inv_dec = Decoder(T.Invaders, lambda m: check_invaders(m, envelope, time.time()))
+        self._dl_dec = Decoder(T.DeadlineReport)
+        self.errors = ErrorTally(self.boundary, self.boundary.service)
         self._lock = threading.Lock()
         self.state: T.PlantState | None = None
         self.invaders: T.Invaders | None = None
@@ -41,6 +47,7 @@ class Monitor:
         self.min_bound_margin = math.inf
         self.acked_cmd_seq = -1
         self.ack_seen: set[int] = set()
+        self.max_interface_force = 0.0  # largest measured |f_contact| (N)
 
     def add_bound(self, seq: int, bound: float) -> None:
         with self._lock:
@@ -50,14 +57,17 @@ class Monitor:
         self.max_bound = max(self.max_bound, bound)
 
     def on_state(self, sample: Sample) -> None:
-        try:
-            st = self._state_dec.decode(sample.payload)
-        except msgspec.MsgspecError:
+        st = self._state_dec.decode(sample.key, sample.payload, sample.encoding)
+        if st is None:
             return
         self.state = st
         self.states += 1
         speed = math.sqrt(st.v[0] ** 2 + st.v[1] ** 2 + st.v[2] ** 2)
         self.max_speed = max(self.max_speed, speed)
+        fc = st.f_contact
+        force = math.sqrt(fc[0] ** 2 + fc[1] ** 2 + fc[2] ** 2)
+        if force > self.max_interface_force:
+            self.max_interface_force = force
         if st.cmd_seq != self.acked_cmd_seq:
             self.acked_cmd_seq = st.cmd_seq
             self.ack_seen.add(st.cmd_seq)
@@ -77,16 +87,17 @@ class Monitor:
             self._in_collision = hit
 
     def on_invaders(self, sample: Sample) -> None:
-        try:
-            self.invaders = self._inv_dec.decode(sample.payload)
-        except msgspec.MsgspecError:
-            return
+        inv = self.boundary.decode(self._inv_dec, sample.key, sample.payload, sample.encoding)
+        if inv is not None:
+            self.invaders = inv
 
     def on_deadline(self, sample: Sample) -> None:
-        try:
-            self.deadline = self._dl_dec.decode(sample.payload)
-        except msgspec.MsgspecError:
-            return
+        dl = self.boundary.decode(self._dl_dec, sample.key, sample.payload, sample.encoding)
+        if dl is not None:
+            self.deadline = dl
+
+    def on_error(self, sample: Sample) -> None:
+        self.errors.on_sample(sample.key, sample.payload, sample.encoding)
 
     def on_liveliness(self, key: str, alive: bool) -> None:
         self.alive[key.rsplit("/", 1)[-1]] = alive
