@@ -282,7 +282,13 @@ class Supervisor:
             figures["min_clearance_m"] = self.monitor.min_clearance
         figures.update(self.choice)
         status: T.Status = "safe_stop" if self.safe_mode else ("ok" if self.monitor.state else "starting")
-        return status, f"{self.mode}, target {self.target_index + 1}/{len(self.scenario.targets)}", figures
+        detail = f"{self.mode}, target {self.target_index + 1}/{len(self.scenario.targets)}"
+        if self.mode == "hold" and self.choice:  # the impedance chosen for the task, per eigen-axis (dashboard log)
+            detail += "; chosen " + ", ".join(
+                f"m={self.choice[f'axis{i}_mass_kg']:.2f} kg: k={self.choice[f'axis{i}_k_n_per_m']:.0f} N/m "
+                f"b={self.choice[f'axis{i}_b_ns_per_m']:.1f} N s/m zeta={self.choice[f'axis{i}_zeta']:.3f}"
+                for i in range(3))
+        return status, detail, figures
 
     def close(self) -> None:
         for s in self._subs:

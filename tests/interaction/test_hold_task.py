@@ -74,3 +74,5 @@ def test_a_hold_task_commands_and_reports_the_optimal_impedance_per_eigen_axis(s
         assert figures[f"axis{i}_k_n_per_m"] == pytest.approx(FTOL / XTOL, rel=1e-6)
         assert figures[f"axis{i}_b_ns_per_m"] == pytest.approx(math.sqrt(2 * FTOL / XTOL * m), rel=1e-3)
         assert figures[f"axis{i}_zeta"] == pytest.approx(1 / math.sqrt(2), rel=1e-3), "zeta 0.707 on every axis"
+    detail = loop.health["supervisor"].detail
+    assert "chosen" in detail and "zeta=0.707" in detail, f"the choice is in the text the dashboard logs: {detail}"
