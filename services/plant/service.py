@@ -26,6 +26,7 @@ import msgspec
 import numpy as np
 
 from marble.core import arm as arm_model
+from marble.core import scalar
 from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.boundary import Boundary, HotDecoder
@@ -191,16 +192,16 @@ class PlantLoop:
 
     def _apply(self, actions: list[str], arrived_tau: list[float | None]) -> list[float]:
         tau = []
-        q, qd = self.plant.q, self.plant.qd
-        g = arm_model.gravity_effort(q, self.config.arm)
         for i, action in enumerate(actions):
             if action == "effort":
                 value = float(arrived_tau[i])  # type: ignore[arg-type]
                 self.last_tau[i] = value
             elif action == "reuse":
                 value = self.last_tau[i]
-            else:  # brake: a damped stop that holds the arm's weight
-                value = -self.config.brake_damping[i] * float(qd[i]) + float(g[i])
+            else:  # brake: a damped stop that holds the arm's weight (the state is read only on this rare path)
+                q = tuple(self.plant.q.tolist())
+                qd_i = float(self.plant.qd[i])
+                value = -self.config.brake_damping[i] * qd_i + scalar.gravity_effort(q, i, self.config.arm)
             tau.append(value if math.isfinite(value) else 0.0)
         return tau
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 import contextlib
 import json
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -25,6 +24,7 @@ from typing import Any
 
 import msgspec
 import psutil
+from testkit import free_port
 
 from marble.messages import keys
 from marble.messages import types as T
@@ -41,10 +41,6 @@ RT = ("--rt-priority", "50")
 RATE_HZ = 500
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def eventually(pred: Callable[[], bool], timeout_s: float, period_s: float = 0.02) -> bool:

@@ -11,7 +11,6 @@ Certificates are made in the test's tmp dir by deploy/zenoh/tls/make-certs.sh; n
 from __future__ import annotations
 
 import shutil
-import socket
 import subprocess
 import sys
 import threading
@@ -24,6 +23,7 @@ from typing import Any
 
 import msgspec
 import pytest
+from testkit import eventually, free_port
 
 from marble.messages import keys
 from marble.messages import types as T
@@ -41,19 +41,8 @@ ROLES = ("router", "plant", "axis0", "axis1", "axis2", "supervisor", "operator",
 ATTACK_S = 1.5  # how long each attacker keeps publishing (the axis would answer a command within ~10 ms)
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
-def eventually(condition: Callable[[], bool], timeout_s: float, step_s: float = 0.02) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(step_s)
-    return condition()
 
 
 def impedance(seq: int) -> bytes:

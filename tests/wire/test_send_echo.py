@@ -4,16 +4,16 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import msgspec
 import pytest
+from testkit import eventually, free_port
 
 from marble.messages import keys
 from marble.messages import types as T
@@ -28,19 +28,8 @@ GOOD = {"ttl_s": 0.5, "x0": [0.6, 0, 0.7], "stiffness": [[300, 0, 0], [0, 300, 0
         "damping": [[30, 0, 0], [0, 30, 0], [0, 0, 30]]}
 
 
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
-def eventually(condition: Callable[[], bool], timeout_s: float, step_s: float = 0.02) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(step_s)
-    return condition()
 
 
 class Child:
