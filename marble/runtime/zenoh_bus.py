@@ -15,8 +15,10 @@ custom string, which costs a few bytes per message). DELETE samples are ignored.
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import json
 import logging
+import os
 import threading
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -35,6 +37,11 @@ from marble.runtime.config import BusConfig
 log = logging.getLogger(__name__)
 
 _DROP_WAIT_S = 1.0
+# zenoh's tokio runtimes, read once, when the first session opens. One receive worker instead of two: every sample
+# of a process is then handled on one thread, so the GIL and the plant's cycle lock stop bouncing between two
+# receive threads. Measured at 1 kHz (marble up, invaders, 30 s): plant 64 -> 40 % of a core, each axis 18 -> 14 %,
+# misses ~3 % -> 0.9-1.9 %, cycle latency p50 548 -> 350-380 us. A ZENOH_RUNTIME set by the user wins.
+RUNTIME_DEFAULT = "(rx: (worker_threads: 1))"
 _T = TypeVar("_T", bound="_Declared")
 
 
@@ -92,6 +99,22 @@ class _CallbackDeclared(_Declared):
             log.warning("callback still busy %.1f s after undeclare", _DROP_WAIT_S)
 
 
+_thread_pinned = threading.local()
+
+
+def _keep_thread_state() -> None:
+    """Keep this zenoh thread's Python thread state for good (called inside a direct callback).
+
+    pyo3 enters Python from a zenoh thread with ``PyGILState_Ensure`` and leaves with ``PyGILState_Release``; on a
+    thread that Python did not create, the release destroys the thread state, so every callback built a new one:
+    a ``gettid`` and an mmap/munmap of the frame stack per sample, and the munmap's TLB shootdown interrupts the
+    other CPU. One extra, never-released ``PyGILState_Ensure`` keeps the count above zero, so the state lives as
+    long as the thread. (The GIL is held here: the call only counts.)"""
+    if not getattr(_thread_pinned, "done", False):
+        ctypes.pythonapi.PyGILState_Ensure()
+        _thread_pinned.done = True
+
+
 class ZenohSubscription(_CallbackDeclared):
     def __init__(self, bus: ZenohBus, key_expr: str, callback: SampleCallback, realtime: bool = False) -> None:
         super().__init__(bus)
@@ -101,6 +124,7 @@ class ZenohSubscription(_CallbackDeclared):
 
     def _on_sample(self, zs: zenoh.Sample) -> None:
         self._thread_id = threading.get_ident()
+        _keep_thread_state()
         if self.closed or zs.kind != zenoh.SampleKind.PUT:
             return
         att = zs.attachment
@@ -282,6 +306,7 @@ def open_bus(config: BusConfig) -> ZenohBus:
 
     A peer whose router is not up yet still opens (after ~0.5 s of scouting) and joins when the router
     appears; a client, or a router that cannot listen, raises ConnectionError."""
+    os.environ.setdefault("ZENOH_RUNTIME", RUNTIME_DEFAULT)
     try:
         session = zenoh.open(zenoh_config(config))
     except zenoh.ZError as exc:

@@ -313,8 +313,12 @@ def service_children(config: SupervisorConfig) -> list[Child]:
     # would starve everything else on the machine
     fifo = config.common.realtime_priority > 0 and config.clock == "realtime"
     rt = ["--rt-priority", str(config.common.realtime_priority)] if fifo else []
+    # the plant is the loop's clock: one level above the axes, so its tick preempts an axis that is mid-answer
+    # instead of waiting for it (equal SCHED_FIFO priorities never preempt each other)
+    rt_plant = ["--rt-priority", str(min(99, config.common.realtime_priority + 1))] if fifo else []
     if config.rt_cpus:
         rt += ["--cpus", config.rt_cpus]
+        rt_plant += ["--cpus", config.rt_cpus]
     env = [a for item in envelope_arguments(config.envelope) for a in ("--envelope", item)]
     children = [Child(f"axis{i}", python_module("services.axis", "--axis", str(i), *rt, *env, *common))
                 for i in range(3)]
@@ -322,7 +326,7 @@ def service_children(config: SupervisorConfig) -> list[Child]:
     if config.dashboard:
         dash = ["--rrd", str(config.rrd_path)] if config.rrd_path else []
         children.append(Child("dashboard", python_module("services.dashboard", *dash, *common)))
-    children.append(Child("plant", python_module("services.plant", *plant, *rt, *common), restart=True))
+    children.append(Child("plant", python_module("services.plant", *plant, *rt_plant, *common), restart=True))
     return children
 
 

@@ -22,6 +22,7 @@ from marble.runtime.bus import Sample
 from services.supervisor.policy import clearance
 
 BOUND_TOLERANCE = 1.02  # discretisation (zero-order hold at the axis rate) and ~float noise
+BOUND_FLOOR_MPS = 1e-6  # a command issued at rest at its minimum has a bound of 0: integrator noise is no violation
 
 
 class Monitor:
@@ -75,7 +76,7 @@ class Monitor:
             bound = self.bounds.get(st.cmd_seq)
         if bound is not None:
             self.min_bound_margin = min(self.min_bound_margin, bound - speed)
-            if speed > bound * BOUND_TOLERANCE:
+            if speed > bound * BOUND_TOLERANCE + BOUND_FLOOR_MPS:
                 self.bound_violations += 1
         inv = self.invaders
         if inv is not None and inv.invaders:

@@ -347,3 +347,31 @@ def test_bridge_leaves_no_callback_on_a_closed_event_loop(
     err = capfd.readouterr().err
     assert received >= 20, "the bridge delivered the stream"
     assert "Event loop is closed" not in err and "callback error" not in err, f"zenoh thread errors: {err}"
+
+
+def test_a_realtime_callback_thread_keeps_its_python_thread_state_between_samples(
+    peers: tuple[ZenohBus, ZenohBus],
+) -> None:
+    """A direct callback runs on a zenoh thread; its Python thread state (and so its thread-locals) must live as
+    long as the thread, not be rebuilt for every sample (a gettid and a frame-stack mmap/munmap each time)."""
+    a, b = peers
+    local = threading.local()
+    seen: list[tuple[int, int]] = []  # (thread, samples this thread-local has counted)
+    got = threading.Event()
+
+    def on_sample(_s: Sample) -> None:
+        local.n = getattr(local, "n", 0) + 1
+        seen.append((threading.get_ident(), local.n))
+        if len(seen) >= 50:
+            got.set()
+
+    sub = b.subscribe("test/tstate", on_sample, realtime=True)
+    pub = a.publisher("test/tstate", realtime=True)
+    assert eventually(lambda: (pub.put(b"x"), got.wait(0.005))[1], 10.0), f"only {len(seen)} samples arrived"
+    sub.close()
+    per_thread: dict[int, list[int]] = {}
+    for tid, n in seen:
+        per_thread.setdefault(tid, []).append(n)
+    for tid, counts in per_thread.items():
+        assert counts == list(range(1, len(counts) + 1)), f"thread {tid}: thread-local reset between samples"
+    assert max(len(c) for c in per_thread.values()) >= 25, per_thread.keys()

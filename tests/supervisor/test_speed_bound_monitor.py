@@ -1,0 +1,33 @@
+"""The supervisor's check that every state's speed stays below the energy bound of the command in force."""
+
+from marble.messages import types as T
+from marble.messages.codec import encode
+from marble.runtime.bus import Sample
+from services.supervisor.monitor import Monitor
+
+
+def state(seq: int, cmd_seq: int, speed: float) -> Sample:
+    st = T.PlantState(seq=seq, t_s=seq * 1e-3, stamp_s=0.0, q=(0.0, 0.3, 0.6), qd=(0.0, 0.0, 0.0),
+                      x=(0.6, 0.0, 0.5), v=(speed, 0.0, 0.0), f_contact=(0.0, 0.0, 0.0), f_ext=(0.0, 0.0, 0.0),
+                      cmd_seq=cmd_seq, tau=(0.0, 0.0, 0.0))
+    return Sample("marble/arm1/observe", encode(st), "application/msgpack", None)
+
+
+def test_integrator_noise_at_rest_under_a_zero_bound_is_not_a_violation():
+    mon = Monitor()
+    mon.add_bound(7, 0.0)  # issued at rest at the command's own minimum: no energy, so no speed is allowed
+    mon.on_state(state(1, 7, 2e-10))
+    assert mon.bound_violations == 0
+    mon.on_state(state(2, 7, 1e-3))
+    assert mon.bound_violations == 1, "a real speed under a zero bound is a violation"
+
+
+def test_a_speed_above_the_bound_of_the_command_in_force_counts_once_per_state():
+    mon = Monitor()
+    mon.add_bound(1, 0.5)
+    mon.add_bound(2, 2.0)
+    mon.on_state(state(1, 1, 0.50))  # at the bound: within the discretisation tolerance
+    mon.on_state(state(2, 1, 0.60))  # above command 1's bound
+    mon.on_state(state(3, 2, 0.60))  # command 2 allows it
+    assert mon.bound_violations == 1
+    assert abs(mon.min_bound_margin - (0.5 - 0.6)) < 1e-12
