@@ -5,6 +5,17 @@ from __future__ import annotations
 import socket
 import time
 from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from marble.core import arm
+from marble.messages import keys
+from marble.messages import types as T
+from marble.messages.codec import Decoder
+from marble.runtime.memory import MemoryNetwork
+from marble.runtime.service import CommonConfig, ServiceShell
+from services.supervisor import Supervisor, SupervisorConfig
 
 
 def free_port() -> int:
@@ -22,3 +33,36 @@ def eventually(condition: Callable[[], bool], timeout_s: float, step_s: float = 
             return True
         time.sleep(step_s)
     return condition()
+
+
+def arm_state(seq: int, q: tuple[float, float, float] = (0.0, 0.3, 0.6),
+              qd: tuple[float, float, float] = (0.0, 0.0, 0.0), t_s: float | None = None,
+              f_contact: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> T.PlantState:
+    """A consistent plant state (end-point from the joints), at ``seq`` ms unless ``t_s`` is given."""
+    x = tuple(arm.forward_kinematics(np.asarray(q)).tolist())
+    v = tuple(arm.end_point_velocity(np.asarray(q), np.asarray(qd)).tolist())
+    return T.PlantState(seq=seq, t_s=seq * 1e-3 if t_s is None else t_s, stamp_s=0.0, q=q, qd=qd, x=x, v=v,
+                        f_contact=f_contact)  # type: ignore[arg-type]
+
+
+class SupervisorOnBus:
+    """A supervisor (compose mode: it spawns nothing) on an in-memory bus, its commands and error reports captured;
+    ``peer`` publishes what the test feeds it (``observe``, ``task``, ...)."""
+
+    def __init__(self, config: SupervisorConfig | None = None, **over: Any) -> None:
+        config = config if config is not None else SupervisorConfig(scenario="free", spawn=False, **over)
+        self.net = MemoryNetwork()
+        self.shell = ServiceShell(CommonConfig(), "supervisor", self.net.bus())
+        self.sup = Supervisor(config, self.shell)
+        self.peer = self.net.bus()
+        self.commands: list[T.ImpedanceCommand] = []
+        self.errors: list[T.ErrorReport] = []
+        cmd, err = Decoder(T.ImpedanceCommand), Decoder(T.ErrorReport)
+        robot = self.shell.robot
+        self.peer.subscribe(keys.impedance(robot), lambda s: self.commands.append(cmd.decode(s.payload)))
+        self.peer.subscribe(keys.error(robot), lambda s: self.errors.append(err.decode(s.payload)))
+        self.observe = self.peer.publisher(keys.observe(robot))
+
+    def close(self) -> None:
+        self.sup.close()
+        self.shell.close()

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib.util
 import os
 from pathlib import Path
 
+from marble.messages.validate import Envelope, parse_envelope
 from marble.runtime.service import add_common_arguments, common_config_from_args
 from marble.scenarios import SCENARIOS
 from services.supervisor import SupervisorConfig
@@ -14,6 +16,15 @@ from services.supervisor import SupervisorConfig
 
 def dashboard_available() -> bool:
     return importlib.util.find_spec("services.dashboard") is not None
+
+
+def envelope_item(text: str) -> str:
+    """One ``NAME=VALUE`` of ``--envelope``, checked on its own so argparse names the option in the error."""
+    try:
+        parse_envelope([text])
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
 
 
 def add_supervisor_arguments(parser: argparse.ArgumentParser, *, embedded: bool) -> None:
@@ -38,6 +49,17 @@ def add_supervisor_arguments(parser: argparse.ArgumentParser, *, embedded: bool)
     parser.add_argument("--invaders", type=int, default=None, metavar="N", help="randomly moving invaders")
     parser.add_argument("--report", type=Path, default=None, metavar="PATH", help="write a JSON summary here")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
+    handed = " and hands it to every axis worker it spawns" if embedded else ""
+    parser.add_argument(
+        "--envelope",
+        action="append",
+        type=envelope_item,
+        default=[],
+        metavar="NAME=VALUE",
+        help="a safety-envelope limit, e.g. max_speed_mps=1.5 (repeatable; the same names as "
+        f"`python -m services.axis --envelope`): the supervisor checks its own commands against it{handed}. "
+        f"NAME is one of {', '.join(f.name for f in dataclasses.fields(Envelope))}",
+    )
     if embedded:
         parser.add_argument(
             "--router",
@@ -84,4 +106,5 @@ def config_from_args(args: argparse.Namespace, *, embedded: bool) -> SupervisorC
         dashboard=embedded and dashboard_available() and not getattr(args, "no_dashboard", True),
         rrd_path=getattr(args, "rrd", None),
         rt_cpus=getattr(args, "pin_rt", ""),
+        envelope=parse_envelope(args.envelope),
     )

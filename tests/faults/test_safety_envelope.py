@@ -12,6 +12,8 @@ import math
 import msgspec
 import numpy as np
 import pytest
+from testkit import SupervisorOnBus
+from testkit import arm_state as state
 
 from marble.core import arm, energy, scalar
 from marble.messages import generate, keys
@@ -24,7 +26,6 @@ from marble.runtime.service import CommonConfig, ServiceShell
 from services.axis import AxisConfig, AxisWorker
 from services.axis import envelope as E
 from services.axis.step import AxisOutput, AxisParams
-from services.supervisor import Supervisor, SupervisorConfig
 
 ARM = arm.ArmParams()
 Q0 = (0.0, 0.3, 0.6)
@@ -37,14 +38,6 @@ def command(seq: int, stamp_s: float, **over: object) -> T.ImpedanceCommand:
                 fields=[T.Valley(centre=(0.55, 0.1, 0.7), k=300.0, fmax=15.0)])
     base.update(over)
     return T.ImpedanceCommand(**base)  # type: ignore[arg-type]
-
-
-def state(seq: int, q: tuple[float, float, float] = Q0, qd: tuple[float, float, float] = (0.0, 0.0, 0.0),
-          t_s: float | None = None, f_contact: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> T.PlantState:
-    x = tuple(arm.forward_kinematics(np.asarray(q)).tolist())
-    v = tuple(arm.end_point_velocity(np.asarray(q), np.asarray(qd)).tolist())
-    return T.PlantState(seq=seq, t_s=seq * 1e-3 if t_s is None else t_s, stamp_s=0.0, q=q, qd=qd, x=x, v=v,
-                        f_contact=f_contact)  # type: ignore[arg-type]
 
 
 # --- the energy bound, in plain floats on the axis ------------------------------------------------------------
@@ -224,31 +217,15 @@ def test_a_command_accepted_before_any_state_is_checked_at_the_first_state():
 # --- the supervisor: first line -------------------------------------------------------------------------------
 
 
-class SupervisorOnBus:
-    def __init__(self, env: V.Envelope) -> None:
-        self.net = MemoryNetwork()
-        self.shell = ServiceShell(CommonConfig(), "supervisor", self.net.bus())
-        self.sup = Supervisor(SupervisorConfig(scenario="free", spawn=False, envelope=env), self.shell)
-        peer = self.net.bus()
-        self.commands: list[T.ImpedanceCommand] = []
-        dec = Decoder(T.ImpedanceCommand)
-        peer.subscribe(keys.impedance("arm1"), lambda s: self.commands.append(dec.decode(s.payload)))
-        self.observe = peer.publisher(keys.observe("arm1"))
-
-    def close(self) -> None:
-        self.sup.close()
-        self.shell.close()
-
-
 def test_supervisor_replaces_its_own_command_outside_the_envelope_by_a_safe_stop():
-    s = SupervisorOnBus(V.Envelope(max_speed_mps=0.5))  # the first reach (~2 m/s bound) is too fast
+    s = SupervisorOnBus(envelope=V.Envelope(max_speed_mps=0.5))  # the first reach (~2 m/s bound) is too fast
     try:
         s.observe.put(encode(state(0)))
         s.sup.command()
         cmd = s.commands[-1]
         assert cmd.label == "safe stop" and cmd.fields == [] and cmd.stiffness == T.ZERO33, cmd
         assert s.sup.envelope_refusals == 1 and s.sup.mode.startswith("safe_stop")
-        s2 = SupervisorOnBus(V.Envelope())
+        s2 = SupervisorOnBus(envelope=V.Envelope())
         try:
             s2.observe.put(encode(state(0)))
             s2.sup.command()
@@ -261,7 +238,7 @@ def test_supervisor_replaces_its_own_command_outside_the_envelope_by_a_safe_stop
 
 
 def test_measured_interface_force_above_the_limit_makes_the_supervisor_stop_safely():
-    s = SupervisorOnBus(V.Envelope(max_interface_force_n=50.0))
+    s = SupervisorOnBus(envelope=V.Envelope(max_interface_force_n=50.0))
     try:
         s.observe.put(encode(state(0, f_contact=(0.0, 0.0, 80.0))))
         s.sup.command()
@@ -272,7 +249,7 @@ def test_measured_interface_force_above_the_limit_makes_the_supervisor_stop_safe
 
 
 def test_supervisor_commands_again_after_the_plant_restarts_its_clock():
-    s = SupervisorOnBus(V.Envelope())
+    s = SupervisorOnBus(envelope=V.Envelope())
     try:
         s.observe.put(encode(state(5000)))
         s.sup.command()
