@@ -56,7 +56,7 @@ class Boundary:
             reason = str(exc)
         except Exception as exc:  # e.g. msgspec raises UnicodeDecodeError for invalid UTF-8
             reason = f"undecodable {decoder.type.__name__}: {type(exc).__name__}: {exc}"
-        self.reject(key, reason, _peek_seq(payload))
+        self.reject(key, reason, peek_seq(payload))
         return None
 
     def reject(self, key: str, reason: str, seq: int = -1) -> None:
@@ -149,7 +149,7 @@ _seq_decoder = msgspec.msgpack.Decoder(_SeqOnly)
 _seq_json = msgspec.json.Decoder(_SeqOnly)
 
 
-def _peek_seq(payload: bytes) -> int:
+def peek_seq(payload: bytes) -> int:
     """Best effort: the ``seq`` of a rejected message, so a client can match the report to what it sent."""
     if len(payload) > MAX_PAYLOAD_BYTES:
         return -1

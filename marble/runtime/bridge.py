@@ -1,7 +1,8 @@
 """The one bridge from bus threads into asyncio.
 
 A bus callback runs on a bus thread; it hands the sample to the event loop with `loop.call_soon_threadsafe`,
-into a bounded `asyncio.Queue` that drops its OLDEST item when full (and counts it). Use it as an async
+into a bounded `asyncio.Queue` that drops its OLDEST item when full (counts it, and hands it to `on_drop`, on
+the event loop, so the owner can report it). Use it as an async
 context manager so the subscription is undeclared before the loop goes away:
 
     async with AsyncSubscription(bus, "marble/cmd/**", maxsize=64) as sub:
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+from collections.abc import Callable
 from types import TracebackType
 
 from marble.runtime.bus import Bus, Sample, Subscription
@@ -24,7 +26,8 @@ from marble.runtime.bus import Bus, Sample, Subscription
 class AsyncSubscription:
     """Samples of `key_expr` as an async iterator, at most `maxsize` of them buffered."""
 
-    def __init__(self, bus: Bus, key_expr: str, *, maxsize: int = 64) -> None:
+    def __init__(self, bus: Bus, key_expr: str, *, maxsize: int = 64,
+                 on_drop: Callable[[Sample], None] | None = None) -> None:
         if maxsize < 1:
             raise ValueError(f"maxsize must be >= 1, got {maxsize}")
         self._bus = bus
@@ -32,6 +35,7 @@ class AsyncSubscription:
         self.maxsize = maxsize
         self.dropped = 0
         self.received = 0
+        self._on_drop = on_drop
         self._queue: asyncio.Queue[Sample | None] = asyncio.Queue(maxsize)  # None: closed
         self._loop: asyncio.AbstractEventLoop | None = None
         self._sub: Subscription | None = None
@@ -86,8 +90,10 @@ class AsyncSubscription:
         if sample is not None:
             self.received += 1
         if self._queue.full():
-            self._queue.get_nowait()
+            oldest = self._queue.get_nowait()
             self.dropped += 1
+            if oldest is not None and self._on_drop is not None:
+                self._on_drop(oldest)
         self._queue.put_nowait(sample)
 
     async def get(self) -> Sample:

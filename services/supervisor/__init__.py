@@ -29,6 +29,7 @@ from marble import scenarios
 from marble.core import arm as arm_model
 from marble.messages import keys
 from marble.messages import types as T
+from marble.messages.boundary import peek_seq
 from marble.messages.codec import Decoder, encode
 from marble.messages.validate import (
     Envelope,
@@ -44,6 +45,8 @@ from marble.runtime.service import CommonConfig, ServiceShell
 from services.supervisor import policy
 from services.supervisor.children import Child, Children, python_module
 from services.supervisor.monitor import Monitor
+
+TASK_QUEUE = 64  # task commands waiting for the supervisor; beyond this the oldest is dropped and reported
 
 
 @dataclass(frozen=True, slots=True)
@@ -162,6 +165,16 @@ class Supervisor:
             self.client_task = task
             self.shell.task_seq = task.seq
             self.shell.publish_health(*self.status())  # the acknowledgement goes out at once
+
+    def task_dropped(self, sample: Sample) -> None:
+        """The task queue was full: its oldest task goes unprocessed (reported with its seq, if readable)."""
+        self.shell.boundary.reject(
+            sample.key,
+            f"task queue full ({TASK_QUEUE} tasks waiting): this task was dropped unprocessed for a newer one; "
+            "send tasks no faster than the supervisor acknowledges them (Health.task_seq on "
+            f"{keys.health(self.shell.robot, 'supervisor')})",
+            peek_seq(sample.payload),
+        )
 
     def _check_interface_force(self, st: T.PlantState) -> None:
         """Measured interface force above the envelope's limit: safe stop (released like a deadline one)."""
@@ -498,8 +511,10 @@ async def _health_loop(shell: ServiceShell, sup: Supervisor, stop: asyncio.Event
 
 
 async def _task_loop(sup: Supervisor, stop: asyncio.Event) -> None:
-    """Task commands from any client, through the one zenoh -> asyncio bridge (bounded, oldest dropped)."""
-    async with AsyncSubscription(sup.shell.bus, keys.task(sup.shell.robot), maxsize=64) as tasks:
+    """Task commands from any client, through the one zenoh -> asyncio bridge (bounded: the oldest waiting task
+    is dropped, counted and reported like any other rejection)."""
+    async with AsyncSubscription(sup.shell.bus, keys.task(sup.shell.robot), maxsize=TASK_QUEUE,
+                                 on_drop=sup.task_dropped) as tasks:
         while not stop.is_set():
             with contextlib.suppress(TimeoutError):
                 sup.take_task(await asyncio.wait_for(tasks.get(), 0.25))
