@@ -339,7 +339,8 @@ def service_children(config: SupervisorConfig) -> list[Child]:
     if config.dashboard:
         dash = ["--rrd", str(config.rrd_path)] if config.rrd_path else []
         children.append(Child("dashboard", python_module("services.dashboard", *dash, *common)))
-    children.append(Child("plant", python_module("services.plant", *plant, *rt_plant, *common), restart=True))
+    children.append(Child("plant", python_module("services.plant", *plant, *rt_plant, *common),
+                          finishes=True))
     return children
 
 

@@ -16,11 +16,14 @@ class Child:
     name: str
     argv: list[str]
     restart: bool = True
+    # exit code 0 means the child has done its work (the plant after --duration): finished, not restarted.
+    # Any other child is restarted whatever its exit code, while the supervisor is not stopping.
+    finishes: bool = False
     ready_timeout_s: float = 60.0
     proc: asyncio.subprocess.Process | None = None
     restarts: int = 0
     exits: list[tuple[float, int]] = field(default_factory=list)
-    finished: bool = False  # exited 0 on its own (e.g. the plant after --duration)
+    finished: bool = False  # a `finishes` child that exited 0 on its own
     recovery_s: list[float] = field(default_factory=list)
     ready_line: str = ""
 
@@ -96,15 +99,20 @@ class Children:
             ready.set_result(False)
             return
         child.exits.append((time.monotonic(), code))
-        if code == 0 and not self.stopping:
+        if self.stopping:
+            return
+        if code == 0 and child.finishes:
             child.finished = True
-        if self.stopping or not child.restart or code == 0:
+            return
+        if not child.restart:
             return
         died = time.monotonic()
         child.restarts += 1
         msg = f"supervisor: {child.name} exited with code {code}; restarting (restart {child.restarts})"
         print(msg, flush=True)
         await asyncio.sleep(0.2)
+        if self.stopping:  # the run ended meanwhile (e.g. a signal to the whole process group)
+            return
         try:
             await self._spawn(child)
             child.recovery_s.append(time.monotonic() - died)

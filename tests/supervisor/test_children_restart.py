@@ -1,0 +1,65 @@
+"""``marble up``'s process supervision: which children that exit are started again."""
+
+from __future__ import annotations
+
+import asyncio
+import sys
+from pathlib import Path
+
+import pytest
+
+from services.supervisor.children import Child, Children
+
+# A stand-in service: reports ready, and on its first run exits 0 on its own after 0.3 s (a clean stop nobody
+# asked for); later runs stay up until SIGTERM. Each start adds a line to the file given as its argument.
+SERVICE = """
+import pathlib, signal, sys, time
+runs = pathlib.Path(sys.argv[1])
+n = len(runs.read_text().splitlines()) if runs.exists() else 0
+runs.write_text("run\\n" * (n + 1))
+signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+print("service ready", flush=True)
+time.sleep(0.3 if n == 0 else 60)
+"""
+
+
+def child(name: str, runs: Path, **kw: bool) -> Child:
+    return Child(name, [sys.executable, "-c", SERVICE, str(runs)], ready_timeout_s=30.0, **kw)
+
+
+async def settle(children: Children, runs: Path, starts: int, timeout_s: float = 10.0) -> None:
+    async with asyncio.timeout(timeout_s):
+        while not runs.exists() or len(runs.read_text().splitlines()) < starts:
+            await asyncio.sleep(0.02)
+    await asyncio.sleep(0.6)  # long enough for an unwanted further exit and restart to show
+
+
+@pytest.mark.asyncio
+async def test_a_router_that_exits_0_while_marble_up_runs_is_restarted_like_any_dead_child(tmp_path):
+    children = Children()
+    runs = tmp_path / "router.runs"
+    await children.start(child("router", runs))
+    try:
+        await settle(children, runs, 2)
+        router = children.children["router"]
+        assert [code for _, code in router.exits] == [0], "the router stopped cleanly once, on its own"
+        assert router.restarts == 1 and len(router.recovery_s) == 1, "and was started again"
+        assert router.proc is not None and router.proc.returncode is None, "the new router runs"
+        assert not router.finished, "a router has no work to finish: exit 0 does not end the run"
+    finally:
+        await children.stop_all(["router"])
+    assert router.proc.returncode == 0 and router.restarts == 1, "stopped at shutdown, and not restarted then"
+
+
+@pytest.mark.asyncio
+async def test_a_plant_that_exits_0_has_finished_its_duration_and_is_not_restarted(tmp_path):
+    children = Children()
+    runs = tmp_path / "plant.runs"
+    await children.start(child("plant", runs, finishes=True))
+    try:
+        await settle(children, runs, 1)
+        plant = children.children["plant"]
+        assert plant.finished and plant.restarts == 0, "exit 0 of the plant is the end of the run"
+        assert len(runs.read_text().splitlines()) == 1, "started once"
+    finally:
+        await children.stop_all(["plant"])
