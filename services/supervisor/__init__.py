@@ -23,10 +23,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+import msgspec
 import numpy as np
 
 from marble import scenarios
-from marble.core import arm as arm_model
 from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.boundary import peek_seq
@@ -102,6 +102,8 @@ class Supervisor:
         self._refusing = False
         env = config.envelope  # the first line is a little stricter on speed: the axes bound from a newer state
         self._speed_envelope = dataclasses.replace(env, max_speed_mps=env.max_speed_mps * config.envelope_speed_margin)
+        self.safe_stop_lowered = 0  # safe stops whose invader hills were lowered or dropped to stay in the envelope
+        self._lowering = False
         self.seq = 0
         self.target_index = 0
         self.targets_reached = 0
@@ -223,10 +225,25 @@ class Supervisor:
         self._last_brakes = dl.brake
 
     def _safe_stop(self, st: T.PlantState, invaders: list[T.Invader], q: np.ndarray, qd: np.ndarray,
-                   now: float) -> T.ImpedanceCommand:
+                   now: float) -> tuple[T.ImpedanceCommand, float]:
+        """The safe stop and its energy bound, within the first line's speed limit like any own command: where
+        the invaders' hills would allow too much, they are lowered (or dropped) and that is counted and said."""
         p = self.config.policy
-        kinetic = arm_model.kinetic_energy(q, qd, p.arm)
-        return policy.safe_stop_command(self.seq, now, st.x, p, invaders, kinetic)
+        limit = self._speed_envelope.max_speed_mps
+        cmd, bound, lowered = policy.bounded_safe_stop(self.seq, now, st.x, q, qd, p, invaders, limit)
+        why = f"its hills would allow more than {limit:.3f} m/s"
+        try:
+            check_impedance(cmd, self.config.envelope, now, p.arm)
+        except Rejected as exc:  # e.g. hills taller than the envelope allows: damping alone always passes
+            cmd = msgspec.structs.replace(cmd, fields=[])
+            bound, lowered, why = policy.command_bound(cmd, q, qd, p), True, str(exc)
+        if lowered:
+            self.safe_stop_lowered += 1
+            if not self._lowering:
+                kept = "hills lowered" if cmd.fields else "without hills"
+                print(f"supervisor: safe stop {kept} ({why}); its bound is {bound:.3f} m/s", flush=True)
+        self._lowering = lowered
+        return cmd, bound
 
     def command(self) -> None:
         """Re-command when 20 ms of simulated time have passed since the last command."""
@@ -248,8 +265,7 @@ class Supervisor:
         invaders = list(inv.invaders) if inv is not None else []
         task = self.client_task
         if self.safe_mode:
-            cmd = self._safe_stop(st, invaders, q, qd, now)
-            bound = policy.command_bound(cmd, q, qd, p)
+            cmd, bound = self._safe_stop(st, invaders, q, qd, now)
             self.mode = "safe_stop"
         elif task is not None and task.kind == "hold":
             assert task.force_tol_n is not None and task.position_tol_m is not None
@@ -275,8 +291,7 @@ class Supervisor:
             )
             self.mode = "reach"
         if not self.safe_mode and not self._within_envelope(cmd, bound, now):
-            cmd = self._safe_stop(st, invaders, q, qd, now)
-            bound = policy.command_bound(cmd, q, qd, p)
+            cmd, bound = self._safe_stop(st, invaders, q, qd, now)
             self.mode = "safe_stop (envelope)"
         self.monitor.add_bound(cmd.seq, bound)
         self._cmd_pub.put(encode(cmd))
@@ -290,6 +305,7 @@ class Supervisor:
             "speed_bound_mps": self.monitor.max_bound,
             "safe_stops": float(self.safe_stops),
             "envelope_refusals": float(self.envelope_refusals),
+            "safe_stop_lowered": float(self.safe_stop_lowered),
         }
         if math.isfinite(self.monitor.min_clearance):
             figures["min_clearance_m"] = self.monitor.min_clearance
@@ -385,6 +401,7 @@ def report(sup: Supervisor, children: Children, wall_s: float) -> dict[str, obje
         "rejected_by_service": rejected_by_service,
         "rejected_by_key": rejected_by_key,
         "envelope_refusals": sup.envelope_refusals,
+        "safe_stop_lowered": sup.safe_stop_lowered,
         "max_interface_force_n": m.max_interface_force,
         "commands_sent": sup.seq,
         "realtime_factor": (dl.t_s / wall_s) if dl and wall_s > 0 else 0.0,

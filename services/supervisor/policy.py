@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import msgspec
 import numpy as np
 
 from marble.core import arm as arm_model
@@ -154,6 +155,34 @@ def safe_stop_command(seq: int, stamp_s: float, x: T.Vec3, p: PolicyParams,
         fields=hills_for(invaders or [], kinetic_j, p),
         label="safe stop",
     )
+
+
+def bounded_safe_stop(seq: int, stamp_s: float, x: T.Vec3, q: np.ndarray, qd: np.ndarray, p: PolicyParams,
+                      invaders: list[T.Invader], limit_mps: float) -> tuple[T.ImpedanceCommand, float, bool]:
+    """The safe stop, its energy bound kept within ``limit_mps``: (command, bound, hills lowered).
+
+    Its hills are sized from the kinetic energy alone, but an end-point already inside a hill (an invader that
+    came at the arm) starts with that hill's potential, which the bound ``sqrt(2 (T + phi(x) - phi_min) / m_min)``
+    counts as energy the arm may turn into speed. ``phi`` of the hills is linear in their heights and
+    ``phi_min = 0``, so ``bound^2`` is affine in a common scale ``s`` of the heights:
+    ``b(s)^2 = b(0)^2 + s (b(1)^2 - b(0)^2)``. The hills are lowered by the ``s`` that brings the bound to the
+    limit (1 % inside it), or dropped when even that does not fit (``b(0)`` is the damping-only stop's bound).
+    """
+    cmd = safe_stop_command(seq, stamp_s, x, p, invaders, arm_model.kinetic_energy(q, qd, p.arm))
+    bound = command_bound(cmd, q, qd, p)
+    if bound <= limit_mps or not cmd.fields:
+        return cmd, bound, False
+    bare = msgspec.structs.replace(cmd, fields=[])
+    b0 = command_bound(bare, q, qd, p)
+    target = 0.99 * limit_mps
+    scale = (target**2 - b0**2) / (bound**2 - b0**2) if target > b0 else 0.0
+    if scale > 0.0:
+        hills = [msgspec.structs.replace(h, height=h.height * scale) for h in cmd.fields if isinstance(h, T.Hill)]
+        lowered = msgspec.structs.replace(cmd, fields=hills)
+        bound = command_bound(lowered, q, qd, p)
+        if bound <= limit_mps:
+            return lowered, bound, True
+    return bare, b0, True
 
 
 _M_MIN: dict[arm_model.ArmParams, float] = {}
