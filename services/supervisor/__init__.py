@@ -42,7 +42,7 @@ from marble.messages.validate import (
 from marble.runtime.bridge import AsyncSubscription
 from marble.runtime.bus import Sample
 from marble.runtime.service import CommonConfig, ServiceShell
-from services.supervisor import policy
+from services.supervisor import identity, policy
 from services.supervisor.children import Child, Children, python_module
 from services.supervisor.monitor import Monitor
 
@@ -77,6 +77,7 @@ class SupervisorConfig:
     envelope: Envelope = field(default_factory=Envelope)  # checked here first, handed to the axis workers
     envelope_speed_margin: float = 0.95  # refuse own commands above this fraction of the speed limit
     rt_cpus: str = ""  # pin the plant and the axes to these CPUs (e.g. "1")
+    tls_dir: Path | None = None  # one certificate per role: each child connects as its role (identity.py)
 
 
 class Supervisor:
@@ -327,6 +328,17 @@ class Supervisor:
 # --- the embedded system ------------------------------------------------------------------------------------
 
 
+def child_bus_args(config: SupervisorConfig, role: str) -> list[str]:
+    """A child's own security options: its role's certificate (``--tls-dir``) and the zenoh file (the ACL)."""
+    return identity.child_bus_args(role, config.tls_dir, config.common.bus.config_file)
+
+
+def router_child(config: SupervisorConfig) -> Child:
+    lowlatency = ["--lowlatency"] if config.common.bus.lowlatency else []
+    return Child("router", python_module("services.router", "--listen", config.router_endpoint, *lowlatency,
+                                         *child_bus_args(config, "router")))
+
+
 def service_children(config: SupervisorConfig) -> list[Child]:
     common = ["--robot", config.common.robot, "--connect", config.router_endpoint]
     if config.common.bus.lowlatency:
@@ -349,14 +361,17 @@ def service_children(config: SupervisorConfig) -> list[Child]:
         rt += ["--cpus", config.rt_cpus]
         rt_plant += ["--cpus", config.rt_cpus]
     env = [a for item in envelope_arguments(config.envelope) for a in ("--envelope", item)]
-    children = [Child(f"axis{i}", python_module("services.axis", "--axis", str(i), *rt, *env, *common))
+    children = [Child(f"axis{i}", python_module("services.axis", "--axis", str(i), *rt, *env, *common,
+                                                *child_bus_args(config, f"axis{i}")))
                 for i in range(3)]
-    children.append(Child("perception", python_module("services.perception", *perception, *common)))
+    children.append(Child("perception", python_module("services.perception", *perception, *common,
+                                                      *child_bus_args(config, "perception"))))
     if config.dashboard:
         dash = ["--rrd", str(config.rrd_path)] if config.rrd_path else []
-        children.append(Child("dashboard", python_module("services.dashboard", *dash, *common)))
-    children.append(Child("plant", python_module("services.plant", *plant, *rt_plant, *common),
-                          finishes=True))
+        children.append(Child("dashboard", python_module("services.dashboard", *dash, *common,
+                                                         *child_bus_args(config, "dashboard"))))
+    children.append(Child("plant", python_module("services.plant", *plant, *rt_plant, *common,
+                                                 *child_bus_args(config, "plant")), finishes=True))
     return children
 
 
@@ -469,18 +484,7 @@ async def run(config: SupervisorConfig) -> dict[str, object]:
     order = ["dashboard", "plant", "perception", "axis0", "axis1", "axis2", "router"]
     try:
         if config.spawn:
-            await children.start(
-                Child(
-                    "router",
-                    python_module(
-                        "services.router",
-                        "--listen",
-                        config.router_endpoint,
-                        *(["--lowlatency"] if config.common.bus.lowlatency else []),
-                    ),
-                    restart=True,
-                )
-            )
+            await children.start(router_child(config))
         # the supervisor itself runs at normal priority (its children would inherit SCHED_FIFO)
         own = dataclasses.replace(config.common, realtime_priority=0, cpus=())
         with ServiceShell(own, "supervisor") as shell:

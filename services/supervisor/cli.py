@@ -9,9 +9,11 @@ import os
 from pathlib import Path
 
 from marble.messages.validate import Envelope, parse_envelope
+from marble.runtime.config import DEFAULT_ROUTER_ENDPOINT, DEFAULT_TLS_ROUTER_ENDPOINT, BusConfig
 from marble.runtime.service import add_common_arguments, common_config_from_args
 from marble.scenarios import SCENARIOS
 from services.supervisor import SupervisorConfig
+from services.supervisor.identity import DASHBOARD_ROLE, SERVICE_ROLES, missing_tls_files, tls_files
 
 
 def dashboard_available() -> bool:
@@ -63,9 +65,22 @@ def add_supervisor_arguments(parser: argparse.ArgumentParser, *, embedded: bool)
     if embedded:
         parser.add_argument(
             "--router",
-            default="tcp/127.0.0.1:7447",
+            default=None,
             metavar="ENDPOINT",
-            help="where the embedded router listens (default: %(default)s)",
+            help=f"where the embedded router listens (default: {DEFAULT_ROUTER_ENDPOINT}, with --tls-dir "
+            f"{DEFAULT_TLS_ROUTER_ENDPOINT})",
+        )
+        parser.add_argument(
+            "--tls-dir",
+            type=Path,
+            default=os.environ.get("MARBLE_TLS_DIR") or None,
+            metavar="DIR",
+            help="access control: every child (and the supervisor) connects with the certificate of its role from "
+            "DIR: ca.pem and <role>.pem/<role>.key for " + ", ".join((*SERVICE_ROLES, DASHBOARD_ROLE))
+            + f", as made by `deploy/zenoh/tls/make-certs.sh DIR {' '.join((*SERVICE_ROLES, DASHBOARD_ROLE))}`; "
+            "add --zenoh-config deploy/zenoh/acl/acl.json5 so that every node enforces the roles "
+            "(--zenoh-config goes to every child). Replaces --tls-ca/--tls-cert/--tls-key/--user, which secure "
+            "one service only (default: $MARBLE_TLS_DIR)",
         )
         parser.add_argument(
             "--log-dir",
@@ -84,12 +99,36 @@ def add_supervisor_arguments(parser: argparse.ArgumentParser, *, embedded: bool)
         parser.set_defaults(rt_priority=int(os.environ.get("MARBLE_RT_PRIORITY", "50")))
 
 
+def _embedded_bus(bus: BusConfig, router: str | None, tls_dir: Path | None, dashboard: bool) -> tuple[BusConfig, str]:
+    """The supervisor's own bus in ``marble up`` and the router's endpoint; ValueError names a bad option."""
+    if bus.tls or bus.user is not None or bus.users_file is not None:
+        raise ValueError("--tls-ca/--tls-cert/--tls-key, --user/--password-file and --users-file (or their MARBLE_* "
+                         "variables) would secure the supervisor's own session only, not the services it starts: "
+                         "give --tls-dir DIR with one certificate per role instead")
+    if router is None:
+        router = DEFAULT_TLS_ROUTER_ENDPOINT if tls_dir is not None else DEFAULT_ROUTER_ENDPOINT
+    if tls_dir is None:
+        return dataclasses.replace(bus, connect=bus.connect or (router,)), router
+    roles = (*SERVICE_ROLES, *((DASHBOARD_ROLE,) if dashboard else ()))
+    missing = missing_tls_files(tls_dir, roles)
+    if missing:
+        raise ValueError(f"--tls-dir {tls_dir}: missing {', '.join(map(str, missing))}; make them with "
+                         f"deploy/zenoh/tls/make-certs.sh {tls_dir} {' '.join(roles)}")
+    if not router.startswith("tls/"):
+        raise ValueError(f"--router {router}: with --tls-dir every link is TLS; give a tls/ endpoint, e.g. "
+                         f"{DEFAULT_TLS_ROUTER_ENDPOINT}")
+    ca, cert, key = (str(f) for f in tls_files(tls_dir, "supervisor"))
+    return dataclasses.replace(bus, connect=bus.connect or (router,), tls_ca=ca, tls_cert=cert, tls_key=key), router
+
+
 def config_from_args(args: argparse.Namespace, *, embedded: bool) -> SupervisorConfig:
     common = common_config_from_args(args)
-    if embedded and not common.bus.connect:
-        from dataclasses import replace
-
-        common = replace(common, bus=replace(common.bus, connect=(args.router,)))
+    dashboard = embedded and dashboard_available() and not getattr(args, "no_dashboard", True)
+    tls_dir: Path | None = getattr(args, "tls_dir", None)
+    router = DEFAULT_ROUTER_ENDPOINT
+    if embedded:
+        bus, router = _embedded_bus(common.bus, args.router, tls_dir, dashboard)
+        common = dataclasses.replace(common, bus=bus)
     return SupervisorConfig(
         common=common,
         scenario=args.scenario,
@@ -101,9 +140,10 @@ def config_from_args(args: argparse.Namespace, *, embedded: bool) -> SupervisorC
         invaders=args.invaders,
         report_path=args.report,
         progress=not args.quiet,
-        router_endpoint=getattr(args, "router", "tcp/127.0.0.1:7447"),
+        router_endpoint=router,
         log_dir=getattr(args, "log_dir", None),
-        dashboard=embedded and dashboard_available() and not getattr(args, "no_dashboard", True),
+        dashboard=dashboard,
+        tls_dir=tls_dir,
         rrd_path=getattr(args, "rrd", None),
         rt_cpus=getattr(args, "pin_rt", ""),
         envelope=parse_envelope(args.envelope),
