@@ -1,9 +1,14 @@
-"""Benchmark the full distributed loop against a bare zenoh ping-pong measured in the same run.
+"""Benchmark the full distributed loop against a bare zenoh ping-pong and the machine's own floor, same run.
 
 Runs ``marble up`` (router, plant, three axes, perception, supervisor; no dashboard) in real time for each
-rate and variant, and prints miss rate, cycle latency percentiles, CPU per process and the ratio of the
-cycle latency to the ping-pong round trip. Variants run interleaved (A B A B ...) so load on the machine
-affects them alike.
+rate and variant, and prints miss rate, cycle latency percentiles, CPU per process, the hypervisor's steal time
+and the ratio of the cycle latency to the ping-pong round trip. Variants run interleaved (A B A B ...) so load
+on the machine affects them alike. Baselines, before and after the runs:
+
+- ping-pong back to back (the next ping as soon as the pong is back: warm CPUs) and paced at the loop's rate
+  (one ping per period: the CPUs idle in between, as they do in the loop);
+- the cyclic floor (benchmarks/cyclic.py): a real-time thread that only wakes at each tick. The ticks it wakes
+  more than a period late are deadlines no loop could have met on this machine in that minute.
 
     .venv/bin/python benchmarks/loop.py --rates 500,1000,2000 --duration 10
     .venv/bin/python benchmarks/loop.py --rates 1000 --variants default,lowlatency,fifo,lowlatency+fifo --repeat 2
@@ -13,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -24,14 +30,18 @@ import psutil
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-VARIANTS = {
-    "default": [],
-    "lowlatency": ["--lowlatency"],
-    "fifo": ["--rt-priority", "50"],  # the default of marble up
-    "lowlatency+fifo": ["--lowlatency", "--rt-priority", "50"],
-    "nofifo": ["--rt-priority", "0"],
-    "pinned": ["--pin-rt", "1"],
-    "pinned+lowlatency": ["--pin-rt", "1", "--lowlatency"],
+# name: (marble up arguments, environment). marble's default ZENOH_RUNTIME is one runtime with one thread
+# (marble.runtime.zenoh_bus.RUNTIME_DEFAULT); "()" is zenoh's own default (two receive workers, reactors apart)
+VARIANTS: dict[str, tuple[list[str], dict[str, str]]] = {
+    "default": ([], {}),
+    "lowlatency": (["--lowlatency"], {}),
+    "fifo": (["--rt-priority", "50"], {}),  # the default of marble up
+    "lowlatency+fifo": (["--lowlatency", "--rt-priority", "50"], {}),
+    "nofifo": (["--rt-priority", "0"], {}),
+    "pinned": (["--pin-rt", "1"], {}),
+    "pinned+lowlatency": (["--pin-rt", "1", "--lowlatency"], {}),
+    "zenoh-default": ([], {"ZENOH_RUNTIME": "()"}),
+    "zenoh-rx1": ([], {"ZENOH_RUNTIME": "(rx: (worker_threads: 1))"}),
 }
 
 
@@ -49,13 +59,15 @@ def service_name(proc: psutil.Process) -> str:
     return "supervisor" if any("marble" in c for c in cmd) else cmd[0]
 
 
-def run_loop(rate: float, duration: float, extra: list[str], port: int) -> dict[str, object]:
+def run_loop(rate: float, duration: float, extra: list[str], port: int,
+             env: dict[str, str] | None = None) -> dict[str, object]:
     with tempfile.TemporaryDirectory() as tmp:
         report = Path(tmp) / "report.json"
         argv = [str(ROOT / ".venv/bin/marble"), "up", "--duration", str(duration), "--rate", str(rate), "--quiet",
                 "--no-dashboard", "--report", str(report), "--router", f"tcp/127.0.0.1:{port}",
                 "--log-dir", str(Path(tmp) / "logs"), *extra]
-        proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+                                env={**os.environ, **(env or {})})
         top = psutil.Process(proc.pid)
         cpu: dict[str, float] = {}
         wall: dict[str, float] = {}
@@ -84,10 +96,17 @@ def main() -> int:
     parser.add_argument("--variants", default="default", help=f"comma-separated, of {', '.join(VARIANTS)}")
     parser.add_argument("--repeat", type=int, default=1, help="runs per (rate, variant), interleaved")
     parser.add_argument("--pingpong-count", type=int, default=3000)
+    parser.add_argument("--cyclic-seconds", type=float, default=10.0, help="length of each cyclic-floor run")
     parser.add_argument("--port", type=int, default=17600)
     parser.add_argument("--json", type=Path, default=None, help="also write all results here")
     args = parser.parse_args()
+    from cyclic import describe, run_cyclic, steal_ticks
     from pingpong import run_pingpong
+
+    from marble.runtime.service import hold_cpu_wake_latency
+
+    # the loop's real-time services hold it; the baselines must run under the same condition
+    print(f"benchmark: {hold_cpu_wake_latency()}", flush=True)
 
     rates = [float(r) for r in args.rates.split(",")]
     variants = args.variants.split(",")
@@ -95,21 +114,34 @@ def main() -> int:
         if v not in VARIANTS:
             parser.error(f"unknown variant {v!r}; choose from {', '.join(VARIANTS)}")
     results = []
-    print(f"baseline: bare zenoh ping-pong, {args.pingpong_count} round trips ...", flush=True)
+    print(f"baseline: bare zenoh ping-pong, {args.pingpong_count} round trips, back to back and paced ...", flush=True)
     base = run_pingpong(args.pingpong_count, 200, False)
-    print(f"  RTT p50 {base['p50_us']:.0f} us  p99 {base['p99_us']:.0f} us", flush=True)
+    paced = run_pingpong(args.pingpong_count, 200, False, period_s=1.0 / rates[0])
+    print(f"  back to back RTT p50 {base['p50_us']:.0f} us  p99 {base['p99_us']:.0f} us; paced at {rates[0]:g} Hz "
+          f"RTT p50 {paced['p50_us']:.0f} us  p99 {paced['p99_us']:.0f} us", flush=True)
+    floor = [run_cyclic(rates[0], args.cyclic_seconds)]
+    print(f"  cyclic floor at {rates[0]:g} Hz: {describe(floor[0])}", flush=True)
     for rep in range(args.repeat):
         for rate in rates:
             for v in variants:
                 print(f"run {rep + 1}/{args.repeat}: {rate:g} Hz, {v}, {args.duration:g} s ...", flush=True)
-                r = run_loop(rate, args.duration, VARIANTS[v], args.port)
+                extra, env = VARIANTS[v]
+                t0, st0 = time.monotonic(), steal_ticks()
+                r = run_loop(rate, args.duration, extra, args.port, env)
+                r["steal_pct"] = (100.0 * (steal_ticks() - st0) / os.sysconf("SC_CLK_TCK")
+                                  / (time.monotonic() - t0) / (os.cpu_count() or 1))
                 r.update({"variant": v, "rate": rate, "repeat": rep})
                 results.append(r)
     base_after = run_pingpong(args.pingpong_count, 200, False)
+    paced_after = run_pingpong(args.pingpong_count, 200, False, period_s=1.0 / rates[0])
+    floor.append(run_cyclic(rates[0], args.cyclic_seconds))
     rtt = (base["p50_us"] + base_after["p50_us"]) / 2
-    print(f"baseline again: RTT p50 {base_after['p50_us']:.0f} us; using the mean {rtt:.0f} us\n")
+    rtt_paced = (paced["p50_us"] + paced_after["p50_us"]) / 2
+    print(f"baseline again: back to back RTT p50 {base_after['p50_us']:.0f} us, paced {paced_after['p50_us']:.0f} us;"
+          f" using the means {rtt:.0f} / {rtt_paced:.0f} us")
+    print(f"  cyclic floor again: {describe(floor[1])}\n")
     print(f"{'rate':>6} {'variant':<16} {'miss %':>8} {'p50 us':>7} {'p99 us':>7} {'p99.9':>7} {'max':>7} "
-          f"{'p50/RTT':>7}  cpu % per process")
+          f"{'p50/RTT':>7} {'/paced':>6} {'steal%':>6}  cpu % per process")
     for r in results:
         if "error" in r:
             print(f"{r['rate']:>6g} {r['variant']:<16} {r['error']}")
@@ -117,9 +149,11 @@ def main() -> int:
         lat = r["cycle_latency_us"]
         cpu = " ".join(f"{k}={v}" for k, v in r["cpu_percent"].items())
         print(f"{r['rate']:>6g} {r['variant']:<16} {100 * r['miss_rate']:>8.3f} {lat['p50']:>7.0f} {lat['p99']:>7.0f} "
-              f"{lat['p999']:>7.0f} {lat['max']:>7.0f} {lat['p50'] / rtt:>7.2f}  {cpu}")
+              f"{lat['p999']:>7.0f} {lat['max']:>7.0f} {lat['p50'] / rtt:>7.2f} {lat['p50'] / rtt_paced:>6.2f} "
+              f"{r['steal_pct']:>6.2f}  {cpu}")
     if args.json:
-        args.json.write_text(json.dumps({"pingpong": [base, base_after], "runs": results}, indent=2))
+        args.json.write_text(json.dumps({"pingpong": [base, base_after], "pingpong_paced": [paced, paced_after],
+                                         "cyclic_floor": floor, "runs": results}, indent=2))
     return 0
 
 

@@ -169,6 +169,7 @@ def run_pingpong(
     direct: bool = False,
     warmup: int = 200,
     period_s: float = 0.0,
+    transport: str = "tcp",
 ) -> dict[str, Any]:
     """Run `warmup + count` round trips; figures are over the last `count`.
 
@@ -178,7 +179,12 @@ def run_pingpong(
     """
     if via not in ("zenoh", "bus"):
         raise ValueError(f"via must be 'zenoh' or 'bus', got {via!r}")
-    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    if transport == "tcp":
+        endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    elif transport == "unixsock":
+        endpoint = f"unixsock-stream//tmp/marble-pingpong-{os.getpid()}.sock"
+    else:
+        raise ValueError(f"transport must be 'tcp' or 'unixsock', got {transport!r}")
     ping = _PingSide(BusConfig(mode="peer", listen=(endpoint,), lowlatency=lowlatency), via, direct)
     cmd = [sys.executable, str(Path(__file__).resolve()), "--pong", endpoint, "--via", via]
     cmd += ["--lowlatency"] if lowlatency else []
@@ -214,6 +220,7 @@ def run_pingpong(
         "lowlatency": lowlatency,
         "via": via,
         "direct": direct,
+        "transport": transport,
         "lost": lost,
         **percentiles_us(rtts),
         "mean_us": (sum(rtts) / len(rtts) / 1000.0) if rtts else float("nan"),
@@ -233,6 +240,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--warmup", type=int, default=200, help="round trips not measured (default: %(default)s)")
     parser.add_argument("--period-ms", type=float, default=0.0, help="pause between pings (default: none)")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON line")
+    parser.add_argument("--transport", choices=("tcp", "unixsock"), default="tcp",
+                        help="link between the two processes: TCP on 127.0.0.1 or a unix socket in /tmp")
     parser.add_argument("--pong", metavar="ENDPOINT", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.pong:
@@ -246,12 +255,14 @@ def main(argv: list[str] | None = None) -> int:
         direct=args.direct,
         warmup=args.warmup,
         period_s=args.period_ms / 1000.0,
+        transport=args.transport,
     )
     if args.json:
         print(json.dumps(r))
     else:
         print(
-            f"via={r['via']} lowlatency={r['lowlatency']} direct={r['direct']} size={r['size']} B "
+            f"via={r['via']} transport={r['transport']} lowlatency={r['lowlatency']} direct={r['direct']} "
+            f"size={r['size']} B "
             f"count={r['count']} lost={r['lost']}\n"
             f"RTT us: p50 {r['p50_us']:.0f}  p90 {r['p90_us']:.0f}  p99 {r['p99_us']:.0f}  "
             f"max {r['max_us']:.0f}  mean {r['mean_us']:.0f}"

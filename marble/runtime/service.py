@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import gc
 import os
 import signal
 import sys
@@ -85,6 +86,35 @@ def try_realtime(priority: int) -> str:
         return f"normal scheduling (SCHED_FIFO refused: {exc})"
 
 
+CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
+_held_latency: dict[str, int] = {}  # device -> the open file that holds the request
+
+
+def hold_cpu_wake_latency(device: str = CPU_LATENCY_DEVICE) -> str:
+    """Ask the kernel (PM QoS) for a CPU wake-up latency of 0 us for as long as this process lives; say what
+    happened.
+
+    With the request held, an idle CPU polls instead of halting, so a thread woken by a timer or a packet runs
+    without first waiting for its CPU to come out of an idle state. That is what real-time Linux tuning
+    (cyclictest, PREEMPT_RT guides) does; the cost is idle CPUs that spin. Measured here (2 vCPUs, cpuidle
+    haltpoll): zenoh ping-pong at 1 kHz RTT p50 260 -> 162 us, p99 569 -> 293 us; the loop's cycle latency p50
+    ~400 -> ~280 us. Any process may hold one request; the kernel takes the smallest. Closing the file (the
+    process exiting) withdraws it."""
+    if device in _held_latency:
+        return "CPU wake-up latency held at 0 us"
+    try:
+        fd = os.open(device, os.O_WRONLY)
+    except OSError as exc:
+        return f"CPU wake-up latency not held ({device}: {exc.strerror})"
+    try:
+        os.write(fd, (0).to_bytes(4, sys.byteorder, signed=True))
+    except OSError as exc:
+        os.close(fd)
+        return f"CPU wake-up latency not held ({device}: {exc.strerror})"
+    _held_latency[device] = fd
+    return "CPU wake-up latency held at 0 us"
+
+
 def open_bus(config: BusConfig) -> Bus:
     from marble.runtime.zenoh_bus import open_bus as open_zenoh_bus
 
@@ -99,6 +129,8 @@ class ServiceShell:
         self.name = name
         self.robot = common.robot
         self.scheduling = try_realtime(common.realtime_priority)  # before the bus: its threads inherit it
+        if common.realtime_priority > 0:
+            self.scheduling += ", " + hold_cpu_wake_latency()
         if common.cpus:
             try:
                 os.sched_setaffinity(0, common.cpus)
@@ -118,6 +150,9 @@ class ServiceShell:
     def announce(self, detail: str = "") -> None:
         """Declare the liveliness token (after the service's subscriptions exist) and print readiness."""
         self._token = self.bus.declare_token(keys.alive(self.robot, self.name))
+        # what start-up built (modules, Exudyn's system, numpy) lives as long as the process: freeze it out of
+        # the cyclic collector, whose full pass over it stalled the plant's loop thread for 10.6 ms
+        gc.freeze()
         ready(f"{self.name} ready ({self.scheduling}){' ' + detail if detail else ''}")
 
     def __enter__(self) -> ServiceShell:

@@ -15,6 +15,7 @@ from marble.messages import types as T
 
 BIN_US = 5.0
 N_BINS = 20000  # 5 us bins up to 100 ms; later goes in the last bin
+GROUP = 100  # bins per group: a quantile is found in the 200 group counts, then in one group's 100 bins
 
 
 @dataclass
@@ -32,6 +33,9 @@ class DeadlineMonitor:
     consecutive: list[int] = field(default_factory=lambda: [0, 0, 0])
     _recent: np.ndarray = field(default_factory=lambda: np.full(1000, np.nan))
     _hist: np.ndarray = field(default_factory=lambda: np.zeros(N_BINS, dtype=np.int64))
+    _groups: np.ndarray = field(default_factory=lambda: np.zeros(N_BINS // GROUP, dtype=np.int64))
+    _count: int = 0  # latencies in the histogram
+    _top_bin: int = -1  # highest bin used
 
     def __post_init__(self) -> None:
         self._recent = np.full(self.window, np.nan)
@@ -56,9 +60,14 @@ class DeadlineMonitor:
                 actions.append("brake")
         self.cycles_missed += any_miss
         self.overruns += overrun
+        self._recent[self.cycles % self.window] = latency_us if latency_us is not None else np.nan
         if latency_us is not None:
-            self._recent[self.cycles % self.window] = latency_us
-            self._hist[min(int(latency_us / BIN_US), N_BINS - 1)] += 1
+            b = min(int(latency_us / BIN_US), N_BINS - 1)
+            self._hist[b] += 1
+            self._groups[b // GROUP] += 1
+            self._count += 1
+            if b > self._top_bin:
+                self._top_bin = b
         self.cycles += 1
         return actions
 
@@ -70,22 +79,35 @@ class DeadlineMonitor:
         return self.cycles_missed / self.cycles if self.cycles else 0.0
 
     def window_latency(self) -> T.Latency:
-        recent = self._recent[~np.isnan(self._recent)]
-        if recent.size == 0:
+        # built inside the loop every 100th period: a sort of the window and three lookups (~15 us), not
+        # np.percentile (~180 us for the whole report before)
+        xs = np.sort(self._recent)  # NaN (no latency yet, or an incomplete cycle) sorts last
+        n = int(np.count_nonzero(~np.isnan(xs)))
+        if n == 0:
             return T.Latency()
-        p50, p99, p999 = np.percentile(recent, [50, 99, 99.9])
-        return T.Latency(p50=float(p50), p99=float(p99), p999=float(p999), max=float(recent.max()))
+
+        def q(p: float) -> float:  # linear interpolation between closest ranks, as np.percentile does
+            pos = p * (n - 1)
+            lo = int(pos)
+            hi = min(lo + 1, n - 1)
+            return float(xs[lo] + (xs[hi] - xs[lo]) * (pos - lo))
+
+        return T.Latency(p50=q(0.5), p99=q(0.99), p999=q(0.999), max=float(xs[n - 1]))
 
     def total_latency(self) -> T.Latency:
-        total = int(self._hist.sum())
+        total = self._count
         if total == 0:
             return T.Latency()
-        cdf = np.cumsum(self._hist)
+        group_cdf = np.cumsum(self._groups)  # 200 sums, not 20,000: this runs inside the loop
 
         def q(p: float) -> float:
-            return (int(np.searchsorted(cdf, p * total)) + 0.5) * BIN_US
+            rank = p * total
+            g = int(np.searchsorted(group_cdf, rank))
+            before = int(group_cdf[g - 1]) if g > 0 else 0
+            inner = int(np.searchsorted(np.cumsum(self._hist[g * GROUP:(g + 1) * GROUP]), rank - before))
+            return (g * GROUP + inner + 0.5) * BIN_US
 
-        top = (int(np.nonzero(self._hist)[0][-1]) + 1) * BIN_US
+        top = (self._top_bin + 1) * BIN_US
         return T.Latency(p50=q(0.5), p99=q(0.99), p999=q(0.999), max=top)
 
     def report(self, stamp_s: float, t_s: float, rate_hz: float, clock: str) -> T.DeadlineReport:

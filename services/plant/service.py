@@ -280,6 +280,9 @@ class PlantLoop:
         cfg, h = self.config, self.period_s
         if not self.warm_up(stop):
             self.phase = "warm-up timed out: running with brakes on silent axes"
+        # the first deadline report (building it, and the first put on its key) took ~7 ms: pay that here, not
+        # in the loop's 100th period
+        self._deadline_pub.put(encode(self.monitor.report(time.time(), self.plant.t_s, cfg.rate_hz, cfg.clock)))
         self.phase = "running"
         self._reports_every = max(1, round(cfg.rate_hz / 10))
         self._observe_every = max(1, round(cfg.rate_hz / cfg.observe_rate_hz))

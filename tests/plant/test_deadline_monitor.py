@@ -24,3 +24,38 @@ def test_report_counts_late_separately_and_gives_latency_percentiles():
     assert r.late == (0, 0, 1) and r.missing == (0, 0, 9), "late efforts are not counted as never-arrived"
     assert 240 <= r.latency_us.p50 <= 260 and r.latency_us.max == 299.0, r.latency_us
     assert 245 <= r.latency_total_us.p50 <= 255 and r.latency_total_us.max >= 299.0, r.latency_total_us
+
+
+def test_window_percentiles_equal_numpys_and_incomplete_cycles_are_left_out():
+    import numpy as np
+
+    rng = np.random.default_rng(4)
+    m = DeadlineMonitor(window=500)
+    lat = rng.gamma(4.0, 80.0, 1700)
+    for i, x in enumerate(lat):
+        m.close_cycle([True, True, i % 7 != 0], None if i % 7 == 0 else float(x), False)
+    kept = np.array([x for i, x in enumerate(lat) if i % 7 != 0 and i >= 1700 - 500])
+    w = m.window_latency()
+    for got, p in ((w.p50, 50), (w.p99, 99), (w.p999, 99.9)):
+        assert abs(got - np.percentile(kept, p)) < 1e-9, (p, got, np.percentile(kept, p))
+    assert w.max == kept.max()
+    t = m.total_latency()
+    every = np.array([x for i, x in enumerate(lat) if i % 7 != 0])
+    assert abs(t.p50 - np.percentile(every, 50)) <= 5.0 and t.max >= every.max() > t.max - 5.0, "5 us bins"
+
+
+def test_total_percentiles_equal_those_of_the_full_histogram():
+    import numpy as np
+
+    from services.plant.deadline import BIN_US
+
+    rng = np.random.default_rng(5)
+    m = DeadlineMonitor()
+    lat = np.concatenate([rng.gamma(4.0, 80.0, 20000), rng.uniform(900, 30000, 50)])
+    for x in lat:
+        m.close_cycle([True, True, True], float(x), False)
+    bins = np.minimum((lat / BIN_US).astype(int), 19999)
+    cdf = np.cumsum(np.bincount(bins, minlength=20000))
+    t = m.total_latency()
+    for got, p in ((t.p50, 0.5), (t.p99, 0.99), (t.p999, 0.999)):
+        assert got == (int(np.searchsorted(cdf, p * len(lat))) + 0.5) * BIN_US, p

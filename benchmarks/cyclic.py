@@ -1,0 +1,97 @@
+"""The floor the machine sets: a real-time thread that does nothing but wake at every tick (like cyclictest).
+
+A child process at SCHED_FIFO (when permitted), with the CPU wake-up latency held at 0 us as marble's real-time
+services do, sleeps to each tick of a ``rate`` Hz clock and records how late it woke. Ticks it wakes more than
+one period late are deadlines that no loop on this machine could have met: on a virtual machine they come
+from the host taking the vCPU away (steal time), and they bound the miss rate a full loop can reach.
+
+    .venv/bin/python benchmarks/cyclic.py --rate 1000 --seconds 30
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+_ROOT = Path(__file__).resolve().parent.parent
+if str(_ROOT) not in sys.path:
+    sys.path.insert(0, str(_ROOT))
+
+
+def steal_ticks() -> int:
+    """Clock ticks all CPUs spent stolen by the hypervisor since boot (/proc/stat), 0 where unknown."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()
+        return int(fields[8])
+    except (OSError, IndexError, ValueError):
+        return 0
+
+
+def _measure(rate: float, seconds: float, priority: int) -> dict[str, Any]:
+    from marble.runtime.service import hold_cpu_wake_latency, try_realtime
+
+    scheduling = f"{try_realtime(priority)}, {hold_cpu_wake_latency()}"
+    gc.disable()
+    h = 1.0 / rate
+    n = round(seconds * rate)
+    late = [0.0] * n
+    t0 = time.perf_counter()
+    for k in range(n):
+        tick = t0 + (k + 1) * h
+        pause = tick - time.perf_counter()
+        if pause > 0:
+            time.sleep(pause)
+        late[k] = time.perf_counter() - tick
+    xs = sorted(late)
+
+    def q(p: float) -> float:
+        return xs[min(n - 1, round(p * (n - 1)))] * 1e6
+
+    missed = sum(1 for x in late if x > h)
+    return {"rate": rate, "seconds": seconds, "ticks": n, "scheduling": scheduling,
+            "late_p50_us": q(0.5), "late_p99_us": q(0.99), "late_p999_us": q(0.999), "late_max_us": xs[-1] * 1e6,
+            "missed": missed, "miss_rate": missed / n}
+
+
+def run_cyclic(rate: float = 1000.0, seconds: float = 10.0, priority: int = 50) -> dict[str, Any]:
+    """Run the measurement in a child process (its scheduling must not leak into the caller); add steal time."""
+    s0 = time.monotonic(), steal_ticks()
+    out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--rate", str(rate), "--seconds",
+                          str(seconds), "--priority", str(priority), "--json"], capture_output=True, text=True,
+                         check=True, env={**os.environ, "PYTHONPATH": str(_ROOT)})
+    r: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
+    wall = time.monotonic() - s0[0]
+    r["steal_pct"] = 100.0 * (steal_ticks() - s0[1]) / os.sysconf("SC_CLK_TCK") / wall / (os.cpu_count() or 1)
+    return r
+
+
+def describe(r: dict[str, Any]) -> str:
+    return (f"late p50 {r['late_p50_us']:.0f} us, p99 {r['late_p99_us']:.0f}, p99.9 {r['late_p999_us']:.0f}, "
+            f"max {r['late_max_us']:.0f}; woke > 1 period late: {r['missed']} of {r['ticks']} "
+            f"({100 * r['miss_rate']:.3f} %); steal {r['steal_pct']:.2f} % ({r['scheduling']})")
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0], epilog=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--rate", type=float, default=1000.0, help="ticks per second (default: %(default)s)")
+    p.add_argument("--seconds", type=float, default=10.0, help="how long (default: %(default)s)")
+    p.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority, 0 for none (default: %(default)s)")
+    p.add_argument("--json", action="store_true", help="measure in this process and print one JSON line")
+    args = p.parse_args(argv)
+    if args.json:
+        print(json.dumps(_measure(args.rate, args.seconds, args.priority)))
+        return 0
+    print(describe(run_cyclic(args.rate, args.seconds, args.priority)))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
