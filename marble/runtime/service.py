@@ -37,6 +37,7 @@ class CommonConfig:
     bus: BusConfig = field(default_factory=BusConfig)
     realtime_priority: int = 0  # SCHED_FIFO priority for real-time services (0: do not ask)
     cpus: tuple[int, ...] = ()  # pin the process (and the threads it starts) to these CPUs; () = no pinning
+    fast_wake: bool = False  # hold the CPU wake-up latency at 0 us (always when realtime_priority > 0)
 
 
 def add_common_arguments(parser: argparse.ArgumentParser, *, realtime: bool = False) -> None:
@@ -55,6 +56,11 @@ def add_common_arguments(parser: argparse.ArgumentParser, *, realtime: bool = Fa
         )
         parser.add_argument("--cpus", default=os.environ.get("MARBLE_CPUS", ""), metavar="LIST",
                             help="pin to these CPUs, e.g. 1 or 0,1 (default: $MARBLE_CPUS or no pinning)")
+        parser.add_argument("--fast-wake", action="store_true",
+                            default=os.environ.get("MARBLE_FAST_WAKE", "") not in ("", "0"),
+                            help="hold the CPU wake-up latency at 0 us (/dev/cpu_dma_latency; idle CPUs poll "
+                            "instead of sleeping) also without --rt-priority, e.g. for a fast lockstep run "
+                            "(default: $MARBLE_FAST_WAKE, else only with --rt-priority)")
     add_bus_arguments(parser)
 
 
@@ -68,7 +74,7 @@ def _cpu_list(text: str) -> tuple[int, ...]:
 def common_config_from_args(args: argparse.Namespace) -> CommonConfig:
     return CommonConfig(
         robot=args.robot, bus=bus_config_from_args(args), realtime_priority=int(getattr(args, "rt_priority", 0)),
-        cpus=_cpu_list(getattr(args, "cpus", ""))
+        cpus=_cpu_list(getattr(args, "cpus", "")), fast_wake=bool(getattr(args, "fast_wake", False)),
     )
 
 
@@ -129,7 +135,7 @@ class ServiceShell:
         self.name = name
         self.robot = common.robot
         self.scheduling = try_realtime(common.realtime_priority)  # before the bus: its threads inherit it
-        if common.realtime_priority > 0:
+        if common.realtime_priority > 0 or common.fast_wake:
             self.scheduling += ", " + hold_cpu_wake_latency()
         if common.cpus:
             try:
