@@ -19,6 +19,8 @@ from __future__ import annotations
 import contextlib
 import os
 import socket
+import subprocess
+import sys
 import threading
 import time
 import traceback
@@ -33,6 +35,7 @@ from marble.runtime.service import CommonConfig, ServiceShell
 
 if TYPE_CHECKING:
     from services.dashboard.recorder import Recorder
+    from services.dashboard.webview import ViewerServer
 
 LOG_PERIOD_S = 0.02  # wall time between two drains of the bus buffers (scalars are batched per drain)
 
@@ -75,6 +78,26 @@ def leave_realtime(nice: int = 5) -> str:
     return f"normal scheduling, nice {nice}" + (f"; left SCHED_FIFO in {demoted} threads" if demoted else "")
 
 
+def copy_viewer_files(viewer: ViewerServer) -> None:
+    """Rerun's viewer files into ``viewer``, from Rerun's server run in a child process for the copy only: that
+    server listens on every interface, so it must not outlive the copy (a second or two, the wasm is 43 MB)."""
+    from services.dashboard.recorder import VIEWER_FILES
+
+    port = port_or_free(0, "127.0.0.1")
+    child = subprocess.Popen([sys.executable, "-m", "services.dashboard.recorder", "--viewer-files", str(port)],
+                             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        viewer.copy_from(port, VIEWER_FILES)
+    finally:
+        assert child.stdin is not None
+        child.stdin.close()
+        try:
+            child.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
+
+
 def main(config: DashboardConfig, bus: Bus | None = None) -> int:
     scheduling = leave_realtime()
     from services.dashboard import recorder
@@ -83,16 +106,15 @@ def main(config: DashboardConfig, bus: Bus | None = None) -> int:
 
     viewer: ViewerServer | None = None
     grpc: tuple[str, int] | None = None
-    files_port: int | None = None
     url = ""
     if config.serve:
         grpc = (config.bind, port_or_free(config.grpc_port, config.bind))
-        files_port = port_or_free(0, "0.0.0.0")
-        viewer = ViewerServer(config.bind, port_or_free(config.web_port, config.bind), files_port, grpc[1])
+        viewer = ViewerServer(config.bind, port_or_free(config.web_port, config.bind), None, grpc[1])
+        copy_viewer_files(viewer)
         host = {"127.0.0.1": "127.0.0.1", "0.0.0.0": socket.gethostname()}.get(config.bind, config.bind)
         url = recorder.viewer_url(viewer.port, grpc[1], host)
     with ServiceShell(config.common, "dashboard", bus) as shell:
-        rec = recorder.open_recording(config.rrd_path, grpc, files_port, name=f"marble {shell.robot}")
+        rec = recorder.open_recording(config.rrd_path, grpc, name=f"marble {shell.robot}")
         if viewer is not None:
             viewer.start()
         logic = DashboardLogic(shell.boundary, config.arm, config.plant_wall)

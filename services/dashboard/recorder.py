@@ -94,11 +94,24 @@ def blueprint() -> rrb.Blueprint:
     )
 
 
-def open_recording(rrd_path: Path | None, grpc: tuple[str, int] | None, viewer_files_port: int | None,
+# every path Rerun's web viewer server answers (re_web_viewer_server's send_response); others are 404
+VIEWER_FILES = ("/index.html", "/favicon.svg", "/favicon.ico", "/sw.js", "/re_viewer.js", "/re_viewer_bg.wasm",
+                "/signed-in.html")
+
+
+def serve_viewer_files(port: int) -> None:
+    """Rerun's web viewer server (the page, its JS and wasm) on ``port``. It listens on every interface and has no
+    bind option, so the dashboard runs it in a child process only while it copies the files
+    (``python -m services.dashboard.recorder --viewer-files PORT``, which serves until its stdin closes)."""
+    disable_analytics()
+    rr.serve_web_viewer(web_port=port, open_browser=False)
+
+
+def open_recording(rrd_path: Path | None, grpc: tuple[str, int] | None, viewer_files_port: int | None = None,
                    name: str = "marble", memory_limit: str = "512MiB") -> rr.RecordingStream:
     """A recording stream to the file ``rrd_path`` and/or a gRPC server on ``grpc = (bind, port)``, with the
-    blueprint and the static styles. ``viewer_files_port``: also start Rerun's web viewer server there (it
-    listens on all interfaces; the dashboard serves its files to browsers through ``webview.py``)."""
+    blueprint and the static styles. ``viewer_files_port``: also start Rerun's web viewer server in this
+    process (it listens on all interfaces; the dashboard does not, see :func:`serve_viewer_files`)."""
     disable_analytics()
     rec = rr.RecordingStream(APP_ID)
     sinks: list[Any] = []
@@ -274,3 +287,13 @@ def entity_paths(path: Path | str) -> list[str]:
     from rerun.chunk import RrdReader
 
     return [str(p) for p in RrdReader(str(path)).store().schema().entity_paths()]
+
+
+if __name__ == "__main__":
+    import sys
+
+    if len(sys.argv) != 3 or sys.argv[1] != "--viewer-files":
+        sys.exit("usage: python -m services.dashboard.recorder --viewer-files PORT  (serves until stdin closes)")
+    serve_viewer_files(int(sys.argv[2]))
+    print("viewer files served", flush=True)
+    sys.stdin.read()

@@ -4,7 +4,8 @@ page on this machine.
 Rerun's own web server (``rr.serve_web_viewer``) serves a page whose viewer, in the browser, sends usage
 analytics (``tel.rerun.io``), checks GitHub for releases, fetches an examples manifest and Google Fonts; no
 process-side setting turns that off (seen with headless Chromium: tests/dashboard/test_web_viewer_browser.py).
-So the dashboard runs Rerun's server on an internal port and serves its files itself, adding a CSP whose
+So the dashboard runs Rerun's server on an internal port, only while it copies its files (that server listens on
+every interface and has no bind option: :meth:`ViewerServer.copy_from`), and serves them itself, adding a CSP whose
 ``connect-src`` allows only this page's origin and the Rerun gRPC (data) port: the browser refuses every other
 request before it is sent. The Google Fonts links are dropped from the page (the viewer has its own fonts).
 
@@ -43,8 +44,8 @@ def strip_external(html: bytes) -> bytes:
 class ViewerServer:
     """Serves ``http://BIND:PORT/`` from Rerun's internal viewer server with the CSP above."""
 
-    def __init__(self, bind: str, port: int, upstream_port: int, grpc_port: int) -> None:
-        self.upstream = f"http://127.0.0.1:{upstream_port}"
+    def __init__(self, bind: str, port: int, upstream_port: int | None, grpc_port: int) -> None:
+        self.upstream = None if upstream_port is None else f"http://127.0.0.1:{upstream_port}"
         self.csp = content_security_policy(grpc_port)
         self._cache: dict[str, tuple[int, dict[str, str], bytes]] = {}
         self._lock = threading.Lock()
@@ -80,6 +81,8 @@ class ViewerServer:
             cached = self._cache.get(path)
         if cached is not None:
             return cached
+        if self.upstream is None:  # every file was copied; Rerun's server is gone
+            return 404, {}, b""
         try:
             with urllib.request.urlopen(self.upstream + path, timeout=30) as r:
                 status, body = r.status, r.read()
@@ -95,6 +98,24 @@ class ViewerServer:
             self._cache[path] = (status, headers, body)
         return status, headers, body
 
+    def copy_from(self, upstream_port: int, paths: tuple[str, ...], timeout_s: float = 30.0) -> None:
+        """Copy ``paths`` from Rerun's server on ``upstream_port`` (waiting for it to answer), then serve only
+        the copies: the caller may stop that server."""
+        import time
+
+        self.upstream = f"http://127.0.0.1:{upstream_port}"
+        deadline = time.monotonic() + timeout_s
+        while self.get("/index.html")[0] == 502:
+            if time.monotonic() > deadline:
+                raise ConnectionError(f"Rerun's viewer server on port {upstream_port} did not answer in {timeout_s} s")
+            with self._lock:
+                self._cache.pop("/index.html", None)
+            time.sleep(0.1)
+        for path in paths:
+            self.get(path)
+        self.upstream = None
+
     def close(self) -> None:
-        self.httpd.shutdown()
+        if self._thread.is_alive():  # shutdown() waits for serve_forever(), which never ran if not started
+            self.httpd.shutdown()
         self.httpd.server_close()
