@@ -70,7 +70,7 @@ async def run(config: SupervisorConfig) -> dict[str, object]:
         if config.spawn:
             await children.start(router_child(config))
         # the supervisor itself runs at normal priority (its children would inherit SCHED_FIFO)
-        own = dataclasses.replace(config.common, realtime_priority=0, cpus=())
+        own = dataclasses.replace(config.common, realtime_priority=0, cpus=(), fast_wake=False)
         with ServiceShell(own, "supervisor") as shell:
             sup = Supervisor(config, shell)
             try:

@@ -97,6 +97,18 @@ def add_supervisor_arguments(parser: argparse.ArgumentParser, *, embedded: bool)
     add_common_arguments(parser, realtime=embedded)
     if embedded:  # the embedded system asks for SCHED_FIFO for the plant and the axes; it falls back without it
         parser.set_defaults(rt_priority=int(os.environ.get("MARBLE_RT_PRIORITY", "50")))
+        helps = {
+            "rt_priority": "real-time tuning of the loop: in real time, SCHED_FIFO at this priority for the axes "
+                           "and one above for the plant (needs root or CAP_SYS_NICE; falls back to normal "
+                           "scheduling); in both clocks the plant and the axes hold the CPU wake-up latency at 0 us. "
+                           "Never SCHED_FIFO in lockstep. 0 turns all of it off (default: $MARBLE_RT_PRIORITY or 50)",
+            "fast_wake": "the plant and the axes hold the CPU wake-up latency at 0 us even with --rt-priority 0 "
+                         "(default: $MARBLE_FAST_WAKE)",
+            "cpus": argparse.SUPPRESS,  # marble up pins the loop with --pin-rt
+        }
+        for action in parser._actions:
+            if action.dest in helps:
+                action.help = helps[action.dest]
 
 
 def _embedded_bus(bus: BusConfig, router: str | None, tls_dir: Path | None, dashboard: bool) -> tuple[BusConfig, str]:

@@ -41,7 +41,8 @@ def service_children(config: SupervisorConfig) -> list[Child]:
     fifo = config.common.realtime_priority > 0 and config.clock == "realtime"
     rt = ["--rt-priority", str(config.common.realtime_priority)] if fifo else []
     # a lockstep loop gains from fast wake-ups too (1.8x -> 2.9x real time measured): the CPUs idle between hops
-    fast = ["--fast-wake"] if config.clock == "lockstep" and config.common.realtime_priority > 0 else []
+    fast = ["--fast-wake"] if not fifo and (config.common.fast_wake or (
+        config.clock == "lockstep" and config.common.realtime_priority > 0)) else []
     # the plant is the loop's clock: one level above the axes, so its tick preempts an axis that is mid-answer
     # instead of waiting for it (equal SCHED_FIFO priorities never preempt each other)
     rt_plant = ["--rt-priority", str(min(99, config.common.realtime_priority + 1))] if fifo else list(fast)

@@ -33,3 +33,10 @@ def test_rt_priority_0_turns_every_real_time_request_off():
     for clock in ("realtime", "lockstep"):
         kids = children_argv("--clock", clock, "--rt-priority", "0")
         assert not any("--rt-priority" in a or "--fast-wake" in a for a in kids.values()), clock
+
+
+def test_fast_wake_alone_asks_only_for_the_wake_latency_in_both_clocks():
+    for clock in ("realtime", "lockstep"):
+        kids = children_argv("--clock", clock, "--rt-priority", "0", "--fast-wake")
+        assert {n for n, a in kids.items() if "--fast-wake" in a} == {"axis0", "axis1", "axis2", "plant"}, clock
+        assert not any("--rt-priority" in a for a in kids.values()), clock
