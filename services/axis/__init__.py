@@ -21,7 +21,9 @@ import random
 import time
 from dataclasses import dataclass, field
 
+from marble.core import scalar
 from marble.core.arm import ArmParams, min_end_point_mass
+from marble.core.fields import Field
 from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.boundary import HotDecoder
@@ -31,6 +33,8 @@ from marble.runtime.bus import Bus, Sample
 from marble.runtime.service import CommonConfig, ServiceShell
 from services.axis.envelope import Limiter, speed_bound
 from services.axis.step import ActiveCommand, AxisParams, compile_command, step
+
+_NO_FIELD = scalar.PointField.of(Field())  # what a holding axis applies: no potential, damping only
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,6 +100,7 @@ class AxisWorker:
         self.answered = 0
         self.holding = True
         self.refused = 0  # commands refused by the envelope's speed bound
+        self.lowered = 0  # commands over the speed limit accepted because they lower the bound in force
         self.limiter = Limiter(self.params, config.envelope)
         self._arm_limit = config.arm.effort_limit[config.axis]
         self._m_min = min_end_point_mass(config.arm)
@@ -129,15 +134,29 @@ class AxisWorker:
             self.shell.publish_health("ok", f"command {cmd.seq} accepted: in force", self.status()[2])
 
     def _within_speed_limit(self, cmd: T.ImpedanceCommand, active: ActiveCommand, state: T.PlantState) -> bool:
-        """The energy bound of ``cmd`` from ``state``; refuse (report, keep the command in force) above the limit."""
+        """The energy bound of ``cmd`` from ``state``; refuse (report, keep the command in force) above the limit,
+        unless ``cmd`` lowers the ceiling: a command whose bound is no higher than that of what is in force now
+        (holding: the kinetic energy alone) makes nothing faster, so a stop is never refused because the arm is
+        already too fast."""
+        bound = speed_bound(active.field, state.q, state.qd, self.params.arm, self._m_min)
         try:
-            check_speed_bound(cmd, speed_bound(active.field, state.q, state.qd, self.params.arm, self._m_min),
-                              self.config.envelope)
+            check_speed_bound(cmd, bound, self.config.envelope)
         except Rejected as exc:
+            if bound <= self._bound_in_force(state) * (1.0 + 1e-9):
+                self.lowered += 1
+                return True
             self.refused += 1
             self.shell.boundary.reject(self._cmd_key, str(exc), cmd.seq)
             return False
         return True
+
+    def _bound_in_force(self, state: T.PlantState) -> float:
+        """The energy bound, from ``state``, of what the axis applies now: the command in force, or (holding,
+        damping only) no potential at all."""
+        active = self.active
+        if active is None or self.holding:
+            return speed_bound(_NO_FIELD, state.q, state.qd, self.params.arm, self._m_min)
+        return speed_bound(active.field, state.q, state.qd, self.params.arm, self._m_min)
 
     def on_state(self, sample: Sample) -> None:
         t0 = time.perf_counter()
@@ -175,6 +194,7 @@ class AxisWorker:
     def status(self) -> tuple[T.Status, str, dict[str, float]]:
         lim = self.limiter
         figures = {"answered": float(self.answered), "refused_speed": float(self.refused),
+                   "accepted_lowering_bound": float(self.lowered),
                    "force_limited": float(lim.force_limited), "rate_limited": float(lim.rate_limited),
                    "max_force_n": lim.max_force_n}
         if self._fault is not None:

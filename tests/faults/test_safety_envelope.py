@@ -200,6 +200,25 @@ def test_axis_refuses_a_command_whose_energy_bound_exceeds_the_speed_limit_and_k
         a.close()
 
 
+def test_an_arm_already_too_fast_still_gets_its_stop_but_nothing_that_raises_the_ceiling():
+    import time
+
+    fast_qd = (0.0, 0.0, 1.6)  # 1.6 m/s along the slide: kinetic energy alone allows more than 1.5 m/s
+    a = AxisOnBus(V.Envelope(max_speed_mps=1.5))
+    try:
+        a.st.put(encode(state(0, qd=fast_qd)))
+        assert a.efforts[-1].holding, "no command yet: the axis holds (damping only)"
+        a.cmd.put(encode(command(3, time.time(), fields=[])))  # a damping-only stop: no potential
+        a.st.put(encode(state(1, qd=fast_qd)))
+        assert a.shell.cmd_seq == 3 and a.efforts[-1].cmd_seq == 3, "the stop lowers nothing below holding: taken"
+        assert a.worker.lowered == 1 and a.errors == []
+        a.cmd.put(encode(command(4, time.time())))  # a reach adds the valley's potential on top
+        a.st.put(encode(state(2, qd=fast_qd)))
+        assert a.efforts[-1].cmd_seq == 3 and [e.seq for e in a.errors] == [4], "raising the ceiling is refused"
+    finally:
+        a.close()
+
+
 def test_a_command_accepted_before_any_state_is_checked_at_the_first_state():
     import time
 
