@@ -62,14 +62,24 @@ class DeadlineMonitor:
         self.overruns += overrun
         self._recent[self.cycles % self.window] = latency_us if latency_us is not None else np.nan
         if latency_us is not None:
-            b = min(int(latency_us / BIN_US), N_BINS - 1)
-            self._hist[b] += 1
-            self._groups[b // GROUP] += 1
-            self._count += 1
-            if b > self._top_bin:
-                self._top_bin = b
+            self._add(latency_us)
         self.cycles += 1
         return actions
+
+    def late_latency(self, cycle: int, latency_us: float) -> None:
+        """A missed cycle whose last effort came in after all: its latency counts too (else the percentiles would
+        describe only the cycles that made their deadline, and read low exactly when many do not)."""
+        if 0 <= self.cycles - 1 - cycle < self.window:
+            self._recent[cycle % self.window] = latency_us
+        self._add(latency_us)
+
+    def _add(self, latency_us: float) -> None:
+        b = min(int(latency_us / BIN_US), N_BINS - 1)
+        self._hist[b] += 1
+        self._groups[b // GROUP] += 1
+        self._count += 1
+        if b > self._top_bin:
+            self._top_bin = b
 
     def count_late(self, axis: int) -> None:
         self.late[axis] += 1

@@ -74,6 +74,11 @@ class EffortGather:
         self.monitor = monitor
         self.rejected = 0
         self.on_complete: Callable[[int], None] | None = None  # called (outside the lock) with the seq
+        # the last cycle closed incomplete: its seq, when its state went out, the axes still owed
+        self._late_seq = -1
+        self._late_t_pub = 0.0
+        self._late_owed: set[int] = set()
+        self.late_latencies: list[tuple[int, float]] = []  # (seq, us) of cycles completed after their deadline
 
     def expect(self, seq: int) -> None:
         with self._lock:
@@ -103,6 +108,10 @@ class EffortGather:
                     complete = True
             elif e.seq < self._seq:
                 self.monitor.count_late(e.axis)
+                if e.seq == self._late_seq and e.axis in self._late_owed:
+                    self._late_owed.discard(e.axis)
+                    if not self._late_owed:
+                        self.late_latencies.append((e.seq, (now - self._late_t_pub) * 1e6))
         if complete and self.on_complete is not None:
             self.on_complete(e.seq)
 
@@ -112,6 +121,15 @@ class EffortGather:
     def take(self) -> tuple[list[float | None], float]:
         with self._lock:
             return list(self.tau), self.last_arrival
+
+    def owe(self, seq: int, t_pub: float, axes: set[int]) -> list[tuple[int, float]]:
+        """Cycle ``seq`` closed without ``axes``: watch for them (a later incomplete cycle replaces it). Returns
+        the late cycles completed since the last call."""
+        with self._lock:
+            if axes:
+                self._late_seq, self._late_t_pub, self._late_owed = seq, t_pub, set(axes)
+            done, self.late_latencies = self.late_latencies, []
+            return done
 
 
 class PlantLoop:
@@ -228,6 +246,8 @@ class PlantLoop:
         complete = all(t is not None for t in arrived)
         latency = (t_last - self._t_pub) * 1e6 if complete else None
         actions = self.monitor.close_cycle([t is not None for t in arrived], latency, overrun)
+        for seq, late_us in self.gather.owe(k, self._t_pub, {i for i, t in enumerate(arrived) if t is None}):
+            self.monitor.late_latency(seq, late_us)
         tau = self._apply(actions, arrived)
         self.cmd_seq = min(self.gather.cmd_seq)
         if self._noise_sigma:  # white noise of strength S: a force held for one period has variance S / h

@@ -61,3 +61,33 @@ def test_a_silent_axis_gets_its_last_effort_once_then_the_brake():
     assert m.brake[2] == m.cycles - 1, "one reuse, then braked every period"
     assert m.missed[0] == 0 and m.missed[1] == 0
     assert np.abs(loop.plant.qd).max() < 1e-3, "the braked axis holds its weight; the others compensate theirs"
+
+
+def test_cycles_completed_after_their_deadline_count_in_the_latency_figures():
+    """Axis 2 answers every state 1.5 periods late: every cycle is a miss, and the latency says how late."""
+    net = MemoryNetwork()
+    shell = ServiceShell(CommonConfig(), "plant", net.bus())
+    loop = PlantLoop(PlantConfig(clock="realtime", duration_s=0.2, warmup_timeout_s=0.2), shell)
+    axes = net.bus()
+    dec = msgspec.msgpack.Decoder(T.PlantState)
+    pubs = {i: axes.publisher(keys.effort("arm1", i)) for i in range(3)}
+
+    def answer(sample):
+        st = dec.decode(sample.payload)
+        g = gravity_effort(np.asarray(st.q))
+        efforts = {i: encode(T.AxisEffort(axis=i, seq=st.seq, tau=float(g[i]))) for i in range(3)}
+        pubs[0].put(efforts[0])
+        pubs[1].put(efforts[1])
+        if st.t_s == 0.0 and st.seq == 0:  # warm-up: answer at once
+            pubs[2].put(efforts[2])
+        else:
+            threading.Timer(0.0015, pubs[2].put, (efforts[2],)).start()
+
+    axes.subscribe(keys.state("arm1"), answer)
+    loop.run(threading.Event())
+    shell.close()
+    m = loop.monitor
+    assert m.missed[2] >= m.cycles - 2 and m.late[2] > 0.8 * m.cycles, "axis 2 is late every period"
+    total = m.total_latency()
+    assert 1000.0 <= total.p50 <= 5000.0, f"the late cycles are counted, with their real latency: {total}"
+    assert m.window_latency().p50 >= 1000.0
