@@ -1,0 +1,95 @@
+"""How many 1 kHz arms fit on this machine: N complete marble systems at once, each with its own router and robot.
+
+For each count in ``--counts``, starts that many ``marble up`` (router, plant, three axes, perception,
+supervisor; no dashboard) side by side, each on its own router port and robot name, runs them in real time for
+``--duration`` and prints every robot's miss rate and cycle latency, the CPU of all their processes together, and
+the steal time. A count fits when every robot's miss rate stays near the single robot's.
+
+    .venv/bin/python benchmarks/robots.py --counts 1,2,3 --duration 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import psutil
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+
+def run_robots(n: int, rate: float, duration: float, base_port: int) -> dict[str, object]:
+    """Start ``n`` systems at once, wait for them all; their reports, CPU (cores) and steal time."""
+    from cyclic import steal_ticks
+
+    with tempfile.TemporaryDirectory() as tmp:
+        procs = []
+        for i in range(n):
+            argv = [str(ROOT / ".venv/bin/marble"), "up", "--duration", str(duration), "--rate", str(rate),
+                    "--quiet", "--no-dashboard", "--robot", f"bench{i}", "--report", f"{tmp}/r{i}.json",
+                    "--router", f"tcp/127.0.0.1:{base_port + i}", "--log-dir", f"{tmp}/logs{i}"]
+            procs.append(subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT))
+        tops = [psutil.Process(p.pid) for p in procs]
+        cpu: dict[int, float] = {}
+        t0, st0 = time.monotonic(), steal_ticks()
+        while any(p.poll() is None for p in procs):
+            for top in tops:
+                try:
+                    family = [top, *top.children(recursive=True)]
+                except psutil.Error:
+                    continue
+                for p in family:
+                    try:
+                        t = p.cpu_times()
+                        cpu[p.pid] = t.user + t.system
+                    except psutil.Error:
+                        pass
+            time.sleep(0.5)
+        wall = time.monotonic() - t0
+        steal = 100.0 * (steal_ticks() - st0) / os.sysconf("SC_CLK_TCK") / wall / (os.cpu_count() or 1)
+        reports = []
+        for i, p in enumerate(procs):
+            path = Path(f"{tmp}/r{i}.json")
+            reports.append(json.loads(path.read_text()) if p.returncode == 0 and path.exists()
+                           else {"error": f"marble up exited {p.returncode}"})
+    return {"robots": n, "reports": reports, "cpu_cores": sum(cpu.values()) / wall, "steal_pct": steal}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0], epilog=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--counts", default="1,2,3", help="robot counts to try (default: %(default)s)")
+    p.add_argument("--rate", type=float, default=1000.0, help="axis rate, Hz (default: %(default)s)")
+    p.add_argument("--duration", type=float, default=20.0, help="simulated seconds per run (default: %(default)s)")
+    p.add_argument("--port", type=int, default=17700, help="first router port (default: %(default)s)")
+    p.add_argument("--json", type=Path, default=None, help="also write all results here")
+    args = p.parse_args(argv)
+    results = []
+    for n in (int(c) for c in args.counts.split(",")):
+        print(f"{n} robot(s) at {args.rate:g} Hz for {args.duration:g} s ...", flush=True)
+        r = run_robots(n, args.rate, args.duration, args.port)
+        results.append(r)
+        reports: list[dict] = r["reports"]  # type: ignore[assignment]
+        for i, rep in enumerate(reports):
+            if "error" in rep:
+                print(f"  robot {i}: {rep['error']}")
+                continue
+            lat = rep["cycle_latency_us"]
+            print(f"  robot {i}: miss {100 * rep['miss_rate']:.3f} %  latency p50/p99/p99.9 {lat['p50']:.0f}/"
+                  f"{lat['p99']:.0f}/{lat['p999']:.0f} us  {rep['cycles']} cycles  collisions {rep['collisions']}")
+        print(f"  all processes: {r['cpu_cores']:.2f} cores of {os.cpu_count()}; steal {r['steal_pct']:.2f} %",
+              flush=True)
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
