@@ -47,7 +47,6 @@ class Monitor:
         self.bound_violations = 0
         self.min_bound_margin = math.inf
         self.acked_cmd_seq = -1
-        self.ack_seen: set[int] = set()
         self.max_interface_force = 0.0  # largest measured |f_contact| (N)
 
     def add_bound(self, seq: int, bound: float) -> None:
@@ -71,7 +70,6 @@ class Monitor:
             self.max_interface_force = force
         if st.cmd_seq != self.acked_cmd_seq:
             self.acked_cmd_seq = st.cmd_seq
-            self.ack_seen.add(st.cmd_seq)
         with self._lock:
             bound = self.bounds.get(st.cmd_seq)
         if bound is not None:

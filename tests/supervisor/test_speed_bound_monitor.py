@@ -31,3 +31,25 @@ def test_a_speed_above_the_bound_of_the_command_in_force_counts_once_per_state()
     mon.on_state(state(3, 2, 0.60))  # command 2 allows it
     assert mon.bound_violations == 1
     assert abs(mon.min_bound_margin - (0.5 - 0.6)) < 1e-12
+
+
+def test_the_monitor_keeps_no_per_command_state_beyond_its_bounded_window():
+    """An hour at 50 commands/s is 180,000 commands: the monitor's memory must not grow with them (the 1 h soak
+    found a set of every acknowledged seq: +8 MB/h in the supervisor)."""
+    import tracemalloc
+
+    mon = Monitor()
+
+    def commands(first: int, n: int) -> None:
+        for seq in range(first, first + n):
+            mon.add_bound(seq, 1.0)
+            mon.on_state(state(seq, seq, 0.1))
+
+    tracemalloc.start()
+    commands(0, 5000)  # past the bounds window (2000): from here on nothing should accumulate
+    before = tracemalloc.take_snapshot()
+    commands(5000, 30000)
+    grown = sum(s.size_diff for s in tracemalloc.take_snapshot().compare_to(before, "filename"))
+    tracemalloc.stop()
+    assert grown < 200_000, f"{grown} bytes kept for 30,000 more commands"
+    assert len(mon.bounds) <= 2000
