@@ -47,6 +47,10 @@ _DROP_WAIT_S = 1.0
 # callbacks (tens of us) never do; the rest run on their own Python threads. A ZENOH_RUNTIME set by the user wins.
 RUNTIME_DEFAULT = ("(rx: (handover: net), acc: (handover: net), tx: (handover: net), app: (handover: net), "
                    "net: (worker_threads: 1))")
+# zenoh's low-latency transport reads its links in blocking tasks; on that single runtime thread a peer link then
+# sometimes carried no data at all (tests/runtime, about half the runs), so with --lowlatency only the receive
+# runtime is narrowed to one worker
+RUNTIME_LOWLATENCY = "(rx: (worker_threads: 1))"
 _T = TypeVar("_T", bound="_Declared")
 
 
@@ -311,9 +315,16 @@ def open_bus(config: BusConfig) -> ZenohBus:
 
     A peer whose router is not up yet still opens (after ~0.5 s of scouting) and joins when the router
     appears; a client, or a router that cannot listen, raises ConnectionError."""
-    os.environ.setdefault("ZENOH_RUNTIME", RUNTIME_DEFAULT)
+    # zenoh reads ZENOH_RUNTIME once, when this process's first session starts its runtimes. Ours is set only for
+    # that moment, so child processes (marble up's services) choose for themselves instead of inheriting it.
+    ours = "ZENOH_RUNTIME" not in os.environ
+    if ours:
+        os.environ["ZENOH_RUNTIME"] = RUNTIME_LOWLATENCY if config.lowlatency else RUNTIME_DEFAULT
     try:
         session = zenoh.open(zenoh_config(config))
     except zenoh.ZError as exc:
         raise ConnectionError(f"cannot open zenoh session ({config.mode}): {exc}") from None
+    finally:
+        if ours:
+            del os.environ["ZENOH_RUNTIME"]
     return ZenohBus(session, config)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import os
+import pickle
 import signal
 import subprocess
 import sys
@@ -156,8 +157,8 @@ def test_two_peers_behind_a_router_open_a_direct_link(peers: tuple[ZenohBus, Zen
     assert len(a.routers()) == 1 and a.routers() == b.routers(), "both peers are also linked to the router"
 
 
-@pytest.mark.parametrize("lowlatency", [False, True], ids=["default", "lowlatency"])
-def test_pubsub_between_peers_preserves_payload_encoding_and_attachment(endpoint: str, lowlatency: bool) -> None:
+def _exchange(endpoint: str, lowlatency: bool) -> list[Sample | None]:
+    """Two peers behind a router: the three samples one publishes, as the other receives them."""
     router = start_router(endpoint, lowlatency=lowlatency)
     cfg = BusConfig(connect=(endpoint,), lowlatency=lowlatency)
     try:
@@ -169,9 +170,22 @@ def test_pubsub_between_peers_preserves_payload_encoding_and_attachment(endpoint
             rt.put(b"\x82\xa1q\x01\xa1v\xcb?\xf0\x00\x00\x00\x00\x00\x00")
             rt.put(b'{"q": 1}', encoding=JSON, attachment=b"seq=2")
             a.publisher("test/data/cmd").put(b"{}", encoding="application/json;utf-8")
-            got = [q.get(timeout_s=2.0) for _ in range(3)]
+            return [q.get(timeout_s=2.0) for _ in range(3)]
     finally:
         router.stop()
+
+
+@pytest.mark.parametrize("lowlatency", [False, True], ids=["default", "lowlatency"])
+def test_pubsub_between_peers_preserves_payload_encoding_and_attachment(endpoint: str, lowlatency: bool) -> None:
+    if lowlatency:  # in a fresh process: zenoh's runtime is chosen once per process, by its first session
+        # (marble.runtime.zenoh_bus.RUNTIME_LOWLATENCY), and this one has opened plain sessions already
+        code = ("import pickle, sys; sys.path[:0] = ['tests', 'tests/runtime']; from test_zenoh_bus import _exchange; "
+                f"sys.stdout.buffer.write(pickle.dumps(_exchange({endpoint!r}, True)))")
+        out = subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=60, check=True,
+                             cwd=Path(__file__).resolve().parents[2])
+        got = pickle.loads(out.stdout)
+    else:
+        got = _exchange(endpoint, False)
     assert got[0] == Sample("test/data/state", b"\x82\xa1q\x01\xa1v\xcb?\xf0\x00\x00\x00\x00\x00\x00", MSGPACK), (
         f"msgpack sample: {got[0]}"
     )
@@ -375,3 +389,14 @@ def test_a_realtime_callback_thread_keeps_its_python_thread_state_between_sample
     for tid, counts in per_thread.items():
         assert counts == list(range(1, len(counts) + 1)), f"thread {tid}: thread-local reset between samples"
     assert max(len(c) for c in per_thread.values()) >= 25, per_thread.keys()
+
+
+def test_the_runtime_choice_is_this_processs_own_and_does_not_leak_to_children(monkeypatch) -> None:
+    """marble sets ZENOH_RUNTIME only while zenoh reads it, so a child process (a service of marble up, maybe with
+    --lowlatency) makes its own choice; a ZENOH_RUNTIME the user set is left alone."""
+    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
+    with open_bus(BusConfig(listen=(f"tcp/127.0.0.1:{free_port()}",))):
+        assert "ZENOH_RUNTIME" not in os.environ
+    monkeypatch.setenv("ZENOH_RUNTIME", "()")
+    with open_bus(BusConfig(listen=(f"tcp/127.0.0.1:{free_port()}",))):
+        assert os.environ["ZENOH_RUNTIME"] == "()", "the user's setting wins and stays"
