@@ -18,7 +18,10 @@ while, to exercise the plant's deadline monitoring and the supervisor's safe sto
 from __future__ import annotations
 
 import random
+import threading
 import time
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from marble.core import scalar
@@ -71,22 +74,49 @@ class _FaultInjector:
         self._start: float | None = None
         self.dropped = 0
         self.delayed = 0
+        self._line: deque[tuple[float, Callable[[], None]]] = deque()
+        self._wake = threading.Condition()
+        if fault.delay_us > 0.0:
+            threading.Thread(target=self._delay_line, name="fault-delay", daemon=True).start()
 
-    def drop(self) -> bool:
-        """Called once per effort: True to drop it; sleeps first when it is to be delayed."""
+    def handle(self, send: Callable[[], None]) -> None:
+        """Called once per effort with the function that sends it: drop it, send it late, or send it now.
+
+        A late effort waits on a thread of its own, like an effort held up on its way: the axis goes on
+        receiving (blocking the callback would stall zenoh's one thread of this process, and every later state)."""
         now = time.monotonic()
         if self._start is None:
             self._start = now
         t = now - self._start - self.fault.after_s
         if t < 0.0 or (self.fault.for_s is not None and t > self.fault.for_s):
-            return False
+            send()
+            return
         if self._rng.random() < self.fault.drop_fraction:
             self.dropped += 1
-            return True
+            return
         if self.fault.delay_us > 0.0:
             self.delayed += 1
-            time.sleep(self.fault.delay_us * 1e-6)
-        return False
+            with self._wake:
+                self._line.append((now + self.fault.delay_us * 1e-6, send))
+                self._wake.notify()
+            return
+        send()
+
+    def _delay_line(self) -> None:
+        while True:
+            with self._wake:
+                while not self._line:
+                    self._wake.wait()
+                due, send = self._line[0]
+            pause = due - time.monotonic()
+            if pause > 0:
+                time.sleep(pause)
+            with self._wake:
+                self._line.popleft()
+            try:
+                send()
+            except Exception:  # the bus closed under a late effort: the worker is stopping
+                return
 
 
 class AxisWorker:
@@ -174,21 +204,13 @@ class AxisWorker:
         self.holding = out.holding
         limit = active.effort_limit if active is not None and not out.holding else self._arm_limit
         tau = self.limiter.apply(out, state.q, state.qd, state.t_s, limit)
-        if self._fault is not None and self._fault.drop():
-            return
         compute_us = (time.perf_counter() - t0) * 1e6
-        self._pub.put(
-            encode(
-                T.AxisEffort(
-                    axis=self.params.axis,
-                    seq=state.seq,
-                    tau=tau,
-                    compute_us=compute_us,
-                    cmd_seq=out.cmd_seq,
-                    holding=out.holding,
-                )
-            )
-        )
+        payload = encode(T.AxisEffort(axis=self.params.axis, seq=state.seq, tau=tau, compute_us=compute_us,
+                                      cmd_seq=out.cmd_seq, holding=out.holding))
+        if self._fault is not None:
+            self._fault.handle(lambda: self._pub.put(payload))
+        else:
+            self._pub.put(payload)
         self.answered += 1
 
     def status(self) -> tuple[T.Status, str, dict[str, float]]:
