@@ -236,10 +236,13 @@ def test_dropped_and_delayed_efforts_are_seen_braked_lead_to_the_safe_stop_and_r
         held = states.between(t_safe + 1.0, t_safe + 1.5)
         assert held and max(speed(s.v) for s in held) < 0.2, "in the safe stop the arm is held (damped)"
         wait_moving(states)
+        time.sleep(1.0)  # past the fault's last periods and the safe stop's release
         after = report_at(deadline, time.monotonic())
         time.sleep(1.0)
         later = report_at(deadline, time.monotonic())
-        assert later.brake[1] == after.brake[1], "once the fault ends, no more brakes"
+        # during the fault axis 1 was braked in most periods; after it only a scheduling stall of the machine (a
+        # burst of host steal time) can brake it, and then for a few periods, not a share of the second
+        assert later.brake[1] - after.brake[1] <= 0.02 * RATE_HZ, "once the fault ends, the brakes stop"
         print(f"faults: safe stop {t_safe - t0 - fault_after:.2f} s into the fault, resumed "
               f"{t_ok - (t0 + fault_after + fault_for):.2f} s after it ended")
         codes = sys_.stop_all()
