@@ -246,8 +246,9 @@ class PlantLoop:
         complete = all(t is not None for t in arrived)
         latency = (t_last - self._t_pub) * 1e6 if complete else None
         actions = self.monitor.close_cycle([t is not None for t in arrived], latency, overrun)
-        for seq, late_us in self.gather.owe(k, self._t_pub, {i for i, t in enumerate(arrived) if t is None}):
-            self.monitor.late_latency(seq, late_us)
+        if not complete or self.gather.late_latencies:  # the rare path: no lock, no set, on a complete cycle
+            for seq, late_us in self.gather.owe(k, self._t_pub, {i for i, t in enumerate(arrived) if t is None}):
+                self.monitor.late_latency(seq, late_us)
         tau = self._apply(actions, arrived)
         self.cmd_seq = min(self.gather.cmd_seq)
         if self._noise_sigma:  # white noise of strength S: a force held for one period has variance S / h
