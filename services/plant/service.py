@@ -165,7 +165,7 @@ class PlantLoop:
         self._cycle_lock = threading.RLock()  # one cycle closes once, whether by the last effort or the clock
         self._opening = False
         self._chain_next = False
-        self._progress = threading.Event()
+        self._chain_ended = threading.Event()  # lockstep: the callbacks stopped chaining (done or stopping)
         self._open_k = -1
         self._t_pub = 0.0
         self.closed = 0  # cycles closed (= plant steps taken)
@@ -295,7 +295,9 @@ class PlantLoop:
                     self._chain_next = True
                 else:
                     self._open_chain(self.closed)
-        self._progress.set()
+                return
+        if self.config.clock == "lockstep":
+            self._chain_ended.set()  # once, at the end: the watch thread must not be woken every cycle
 
     def _run(self, stop: threading.Event) -> None:
         cfg, h = self.config, self.period_s
@@ -345,18 +347,27 @@ class PlantLoop:
             k += 1
 
     def _run_lockstep(self, stop: threading.Event) -> None:
-        """Callback-driven: each completed cycle publishes the next state; this thread only handles silence."""
+        """Callback-driven: each completed cycle publishes the next state; this thread only handles silence.
+
+        It looks at the cycle count a few times per timeout instead of being woken by every cycle: a wake-up per
+        cycle, and the GIL handed back and forth with the bus thread, cost ~5 % of lockstep's speed."""
+        timeout = self.config.lockstep_timeout_s
+        look = min(0.05, timeout / 4)
         with self._cycle_lock:
             self._open_chain(0)
+        before, since = self.closed, time.monotonic()
         while not self._done(stop):
-            self._progress.clear()  # first: a set() left over from an earlier cycle must not count as progress
-            before = self.closed
-            if not self._progress.wait(self.config.lockstep_timeout_s) and self.closed == before and not self._done(
-                stop
-            ):
+            self._chain_ended.wait(look)
+            now = time.monotonic()
+            if self.closed != before:
+                before, since = self.closed, now
+            elif now - since >= timeout and not self._done(stop):
                 with self._cycle_lock:  # nobody answered in time: fallbacks, then the next state
-                    if self._open_k >= 0 and self._close(self._open_k) and not self._done(stop):
+                    if self.closed == before and self._open_k >= 0 and self._close(self._open_k) and not self._done(
+                        stop
+                    ):
                         self._open_chain(self.closed)
+                before, since = self.closed, time.monotonic()
 
     def status(self) -> tuple[T.Status, str, dict[str, float]]:
         m = self.monitor
