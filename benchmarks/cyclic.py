@@ -23,15 +23,8 @@ from typing import Any
 _ROOT = Path(__file__).resolve().parent.parent
 if str(_ROOT) not in sys.path:
     sys.path.insert(0, str(_ROOT))
-
-
-def steal_ticks() -> int:
-    """Clock ticks all CPUs spent stolen by the hypervisor since boot (/proc/stat), 0 where unknown."""
-    try:
-        fields = Path("/proc/stat").read_text().splitlines()[0].split()
-        return int(fields[8])
-    except (OSError, IndexError, ValueError):
-        return 0
+sys.path.insert(0, str(_ROOT / "benchmarks"))
+from machine import nearest_rank, steal_percent, steal_ticks  # noqa: E402
 
 
 def _measure(rate: float, seconds: float, priority: int) -> dict[str, Any]:
@@ -52,7 +45,7 @@ def _measure(rate: float, seconds: float, priority: int) -> dict[str, Any]:
     xs = sorted(late)
 
     def q(p: float) -> float:
-        return xs[min(n - 1, round(p * (n - 1)))] * 1e6
+        return nearest_rank(xs, p) * 1e6
 
     missed = sum(1 for x in late if x > h)
     return {"rate": rate, "seconds": seconds, "ticks": n, "scheduling": scheduling,
@@ -62,13 +55,12 @@ def _measure(rate: float, seconds: float, priority: int) -> dict[str, Any]:
 
 def run_cyclic(rate: float = 1000.0, seconds: float = 10.0, priority: int = 50) -> dict[str, Any]:
     """Run the measurement in a child process (its scheduling must not leak into the caller); add steal time."""
-    s0 = time.monotonic(), steal_ticks()
+    t0, st0 = time.monotonic(), steal_ticks()
     out = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--rate", str(rate), "--seconds",
                           str(seconds), "--priority", str(priority), "--json"], capture_output=True, text=True,
                          check=True, env={**os.environ, "PYTHONPATH": str(_ROOT)})
     r: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
-    wall = time.monotonic() - s0[0]
-    r["steal_pct"] = 100.0 * (steal_ticks() - s0[1]) / os.sysconf("SC_CLK_TCK") / wall / (os.cpu_count() or 1)
+    r["steal_pct"] = steal_percent(st0, time.monotonic() - t0)
     return r
 
 

@@ -25,10 +25,9 @@ import tempfile
 import time
 from pathlib import Path
 
-import psutil
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
+from machine import TreeCpu, steal_percent, steal_ticks  # noqa: E402
 
 # name: (marble up arguments, environment). marble's default ZENOH_RUNTIME is one runtime with one thread
 # (marble.runtime.zenoh_bus.RUNTIME_DEFAULT); "()" is zenoh's own default (two receive workers, reactors apart)
@@ -42,21 +41,9 @@ VARIANTS: dict[str, tuple[list[str], dict[str, str]]] = {
     "pinned+lowlatency": (["--pin-rt", "1", "--lowlatency"], {}),
     "zenoh-default": ([], {"ZENOH_RUNTIME": "()"}),
     "zenoh-rx1": ([], {"ZENOH_RUNTIME": "(rx: (worker_threads: 1))"}),
+    "no-batching": (["--zenoh-config", str(ROOT / "benchmarks/zenoh/no-batching.json5")], {}),
+    "shm": (["--zenoh-config", str(ROOT / "benchmarks/zenoh/shm-small.json5")], {}),
 }
-
-
-def service_name(proc: psutil.Process) -> str:
-    try:
-        cmd = proc.cmdline()
-    except psutil.Error:
-        return "?"
-    for i, part in enumerate(cmd):
-        if part == "-m" and i + 1 < len(cmd):
-            name = cmd[i + 1].removeprefix("services.")
-            if name == "axis" and "--axis" in cmd:
-                name += cmd[cmd.index("--axis") + 1]
-            return name
-    return "supervisor" if any("marble" in c for c in cmd) else cmd[0]
 
 
 def run_loop(rate: float, duration: float, extra: list[str], port: int,
@@ -68,23 +55,14 @@ def run_loop(rate: float, duration: float, extra: list[str], port: int,
                 "--log-dir", str(Path(tmp) / "logs"), *extra]
         proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
                                 env={**os.environ, **(env or {})})
-        top = psutil.Process(proc.pid)
-        cpu: dict[str, float] = {}
-        wall: dict[str, float] = {}
+        cpu = TreeCpu(proc.pid)
         while proc.poll() is None:
-            for p in [top, *top.children(recursive=True)]:
-                try:
-                    t = p.cpu_times()
-                    name = service_name(p) if p.pid != top.pid else "supervisor"
-                    cpu[name] = t.user + t.system
-                    wall[name] = time.time() - p.create_time()
-                except psutil.Error:
-                    pass
+            cpu.sample()
             time.sleep(0.5)
         if proc.returncode != 0 or not report.exists():
             return {"error": f"marble up exited {proc.returncode}"}
         data = json.loads(report.read_text())
-    data["cpu_percent"] = {k: round(100 * cpu[k] / max(wall[k], 1e-9), 1) for k in sorted(cpu)}
+    data["cpu_percent"] = cpu.percent_by_service()
     return data
 
 
@@ -100,7 +78,7 @@ def main() -> int:
     parser.add_argument("--port", type=int, default=17600)
     parser.add_argument("--json", type=Path, default=None, help="also write all results here")
     args = parser.parse_args()
-    from cyclic import describe, run_cyclic, steal_ticks
+    from cyclic import describe, run_cyclic
     from pingpong import run_pingpong
 
     from marble.runtime.service import hold_cpu_wake_latency
@@ -128,8 +106,7 @@ def main() -> int:
                 extra, env = VARIANTS[v]
                 t0, st0 = time.monotonic(), steal_ticks()
                 r = run_loop(rate, args.duration, extra, args.port, env)
-                r["steal_pct"] = (100.0 * (steal_ticks() - st0) / os.sysconf("SC_CLK_TCK")
-                                  / (time.monotonic() - t0) / (os.cpu_count() or 1))
+                r["steal_pct"] = steal_percent(st0, time.monotonic() - t0)
                 r.update({"variant": v, "rate": rate, "repeat": rep})
                 results.append(r)
     base_after = run_pingpong(args.pingpong_count, 200, False)

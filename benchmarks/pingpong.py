@@ -29,6 +29,9 @@ _ROOT = Path(__file__).resolve().parent.parent
 if str(_ROOT) not in sys.path:  # allow `python benchmarks/pingpong.py` from a checkout
     sys.path.insert(0, str(_ROOT))
 
+sys.path.insert(0, str(_ROOT / "benchmarks"))
+from machine import nearest_rank  # noqa: E402
+
 from marble.runtime.config import BusConfig  # noqa: E402
 
 PING_KEY = "bench/pingpong/ping"
@@ -44,13 +47,8 @@ def free_tcp_port() -> int:
 
 def percentiles_us(rtts_ns: list[int]) -> dict[str, float]:
     xs = sorted(rtts_ns)
-    if not xs:
-        return {"p50_us": float("nan"), "p90_us": float("nan"), "p99_us": float("nan"), "max_us": float("nan")}
-
-    def q(p: float) -> float:
-        return xs[min(len(xs) - 1, round(p * (len(xs) - 1)))] / 1000.0
-
-    return {"p50_us": q(0.50), "p90_us": q(0.90), "p99_us": q(0.99), "max_us": xs[-1] / 1000.0}
+    return {f"{name}_us": nearest_rank(xs, p) / 1000.0
+            for name, p in (("p50", 0.50), ("p90", 0.90), ("p99", 0.99), ("max", 1.0))}
 
 
 def _zenoh_config(cfg: BusConfig) -> Any:

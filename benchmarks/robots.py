@@ -19,16 +19,13 @@ import tempfile
 import time
 from pathlib import Path
 
-import psutil
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
+from machine import TreeCpu, steal_percent, steal_ticks  # noqa: E402
 
 
 def run_robots(n: int, rate: float, duration: float, base_port: int) -> dict[str, object]:
     """Start ``n`` systems at once, wait for them all; their reports, CPU (cores) and steal time."""
-    from cyclic import steal_ticks
-
     with tempfile.TemporaryDirectory() as tmp:
         procs = []
         for i in range(n):
@@ -36,30 +33,19 @@ def run_robots(n: int, rate: float, duration: float, base_port: int) -> dict[str
                     "--quiet", "--no-dashboard", "--robot", f"bench{i}", "--report", f"{tmp}/r{i}.json",
                     "--router", f"tcp/127.0.0.1:{base_port + i}", "--log-dir", f"{tmp}/logs{i}"]
             procs.append(subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT))
-        tops = [psutil.Process(p.pid) for p in procs]
-        cpu: dict[int, float] = {}
+        cpu = TreeCpu(*(p.pid for p in procs))
         t0, st0 = time.monotonic(), steal_ticks()
         while any(p.poll() is None for p in procs):
-            for top in tops:
-                try:
-                    family = [top, *top.children(recursive=True)]
-                except psutil.Error:
-                    continue
-                for p in family:
-                    try:
-                        t = p.cpu_times()
-                        cpu[p.pid] = t.user + t.system
-                    except psutil.Error:
-                        pass
+            cpu.sample()
             time.sleep(0.5)
         wall = time.monotonic() - t0
-        steal = 100.0 * (steal_ticks() - st0) / os.sysconf("SC_CLK_TCK") / wall / (os.cpu_count() or 1)
+        steal = steal_percent(st0, wall)
         reports = []
         for i, p in enumerate(procs):
             path = Path(f"{tmp}/r{i}.json")
             reports.append(json.loads(path.read_text()) if p.returncode == 0 and path.exists()
                            else {"error": f"marble up exited {p.returncode}"})
-    return {"robots": n, "reports": reports, "cpu_cores": sum(cpu.values()) / wall, "steal_pct": steal}
+    return {"robots": n, "reports": reports, "cpu_cores": cpu.cores(wall), "steal_pct": steal}
 
 
 def main(argv: list[str] | None = None) -> int:
