@@ -14,6 +14,7 @@ import contextlib
 import dataclasses
 import json
 import math
+import os
 import random
 import resource
 import shlex
@@ -62,7 +63,7 @@ class SoakRun:
         from marble.soak import SoakData
 
         self.args = args
-        self.data = SoakData()
+        self.data = SoakData(ticks_per_s=float(os.sysconf("SC_CLK_TCK")), cpus=os.cpu_count() or 1)
         self.lock = threading.Lock()
         self.stop = threading.Event()
         self.started = time.monotonic()
@@ -211,9 +212,15 @@ class SoakRun:
         assert self.up is not None
         tty = self.tty
         last_line, done_at, interrupted_at = -math.inf, None, None
+        from marble.runtime.service import steal_ticks
+
+        last_steal = -math.inf
         while self.up.poll() is None:
             time.sleep(0.25)
             now = self.now()
+            if now - last_steal >= 1.0:
+                last_steal = now
+                d.steal.append((now, steal_ticks()))
             with self.lock:
                 sim = d.deadline.sim_s
                 last_row = d.deadline.rows[-1] if d.deadline.rows else None

@@ -359,9 +359,44 @@ class SoakData:
     resources: ResourceLog = field(default_factory=ResourceLog)
     faults: list[dict[str, Any]] = field(default_factory=list)  # t_s, kind, service, pid, recovered_s
     t0_wall_s: float | None = None  # the first deadline report: the run's time zero
+    # the hypervisor's steal time: (wall_s, clock ticks all CPUs were stolen since boot), about once a second
+    steal: list[tuple[float, int]] = field(default_factory=list)
+    ticks_per_s: float = 100.0
+    cpus: int = 1
+
+    def steal_per_bin(self, bin_s: float = 1.0) -> dict[int, float]:
+        """Percent of the machine's CPU time the host took, per bin of wall time since t0 (each interval between
+        two samples goes to the bin its middle falls in)."""
+        t0 = self.t0_wall_s or 0.0
+        out: dict[int, list[float]] = {}  # bin: [ticks, seconds]
+        for (ta, na), (tb, nb) in itertools.pairwise(self.steal):
+            x = out.setdefault(int(((ta + tb) / 2 - t0) // bin_s), [0.0, 0.0])
+            x[0] += nb - na
+            x[1] += tb - ta
+        return {k: 100.0 * n / self.ticks_per_s / max(dt, 1e-9) / self.cpus for k, (n, dt) in out.items()}
+
+    def steal_summary(self) -> dict[str, Any]:
+        """The host's share of the CPUs over the run, and how many of the missed cycles fell in the seconds when
+        it took some: misses that the loop could not have helped are told apart from its own."""
+        if len(self.steal) < 2:
+            return {"steal_pct": None, "seconds_with_steal": 0, "seconds": 0, "cycles_missed_in_them": 0,
+                    "share_of_missed": None}
+        (ta, na), (tb, nb) = self.steal[0], self.steal[-1]
+        per_bin = self.steal_per_bin()
+        stolen = {k for k, v in per_bin.items() if v > 0.0}
+        t0 = self.t0_wall_s or 0.0
+        missed = in_stolen = 0
+        for _a, b, _n, m in self.deadline.deltas():
+            missed += m
+            if int((b - t0) // 1.0) in stolen:
+                in_stolen += m
+        return {"steal_pct": 100.0 * (nb - na) / self.ticks_per_s / max(tb - ta, 1e-9) / self.cpus,
+                "seconds_with_steal": len(stolen), "seconds": len(per_bin), "cycles_missed_in_them": in_stolen,
+                "share_of_missed": in_stolen / missed if missed else None}
 
     def timeline(self, bin_s: float = 1.0) -> dict[str, list[float | None]]:
-        """Per bin of wall time since t0: cycles missed, worst window p50/p99 latency, smallest clearance."""
+        """Per bin of wall time since t0: cycles missed, worst window p50/p99 latency, smallest clearance, the
+        host's steal time (None where it was not sampled)."""
         t0 = self.t0_wall_s or 0.0
         bins: dict[int, list[float]] = {}
         for _a, b, _n, m in self.deadline.deltas():
@@ -374,6 +409,7 @@ class SoakData:
             k = int((bucket * ob.bucket_s - t0) // bin_s)
             x = bins.setdefault(k, [0.0, 0.0, 0.0, math.inf])
             x[3] = min(x[3], c)
+        steal = self.steal_per_bin(bin_s)
         keys = sorted(k for k in bins if k >= 0)
         return {
             "t_s": [k * bin_s for k in keys],
@@ -381,6 +417,7 @@ class SoakData:
             "latency_p50_us": [bins[k][1] for k in keys],
             "latency_p99_us": [bins[k][2] for k in keys],
             "clearance_m": [bins[k][3] if math.isfinite(bins[k][3]) else None for k in keys],
+            "steal_pct": [steal.get(k) for k in keys],
         }
 
 
@@ -411,6 +448,11 @@ def plot(data: SoakData, report: dict[str, Any], path: Path) -> Path:
     ax_m.bar(tl["t_s"], tl["cycles_missed"], width=1.0, color="tab:red")
     ax_m.set(title=f"cycles missed per second (miss rate {100 * report['miss_rate']:.3f} %)",
              xlabel="run time, s", ylabel="cycles")
+    stolen = [(t, v) for t, v in zip(tl["t_s"], tl["steal_pct"], strict=True) if v is not None]
+    if stolen:  # what the host took: misses in those seconds are not the loop's doing
+        ax_s = ax_m.twinx()
+        ax_s.plot([t for t, _ in stolen], [v for _, v in stolen], color="tab:gray", lw=0.7, alpha=0.8)
+        ax_s.set_ylabel("host steal time, % of the CPUs", color="tab:gray")
     clr = [(t, c) for t, c in zip(tl["t_s"], tl["clearance_m"], strict=True) if c is not None]
     if clr:
         ax_c.plot([t for t, _ in clr], [1000 * c for _, c in clr], lw=0.8)
@@ -499,6 +541,7 @@ def build_report(data: SoakData, up: dict[str, Any] | None, up_exit_code: int, c
         "faults_injected": len(data.faults),
         "marble_up_exit_code": up_exit_code,
         "marble_up": up,
+        "host": data.steal_summary(),
         "timeline": data.timeline(),
     }
 
@@ -524,6 +567,14 @@ def summary_text(r: dict[str, Any]) -> str:
         f"  processes        worst RSS growth {growth}; CPU % of a core, mean: {cpu}"
         + (f"; this soak {r['soak_cpu_pct']:.0f}" if "soak_cpu_pct" in r else ""),
     ]
+    host = r.get("host") or {}
+    if host.get("steal_pct") is not None:
+        share = host["share_of_missed"]
+        lines.append(f"  host             steal time {host['steal_pct']:.3f} % of the CPUs, in "
+                     f"{host['seconds_with_steal']} of {host['seconds']} s; "
+                     + ("no missed cycles" if share is None else
+                        f"{100 * share:.0f} % of the missed cycles ({host['cycles_missed_in_them']}) fell in those "
+                        "seconds"))
     if r["faults"]:
         rec = [f["recovered_s"] for f in r["faults"]]
         lines.append(f"  faults           {len(r['faults'])} injected "

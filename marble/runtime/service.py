@@ -96,6 +96,16 @@ CPU_LATENCY_DEVICE = "/dev/cpu_dma_latency"
 _held_latency: dict[str, int] = {}  # device -> the open file that holds the request
 
 
+def steal_ticks(stat: str = "/proc/stat") -> int:
+    """Clock ticks (``os.sysconf("SC_CLK_TCK")`` per second) that the hypervisor took from all CPUs since boot,
+    0 where unknown. On a virtual machine a real-time loop misses whatever deadlines fall in that time."""
+    try:
+        with open(stat) as f:
+            return int(f.readline().split()[8])
+    except (OSError, IndexError, ValueError):
+        return 0
+
+
 def hold_cpu_wake_latency(device: str = CPU_LATENCY_DEVICE) -> str:
     """Ask the kernel (PM QoS) for a CPU wake-up latency of 0 us for as long as this process lives; say what
     happened.

@@ -186,3 +186,43 @@ def test_timeline_bins_misses_latency_and_clearance_per_second():
     assert sum(tl["cycles_missed"]) == 100 and tl["cycles_missed"][1] == 90, "misses land in their second"
     assert tl["clearance_m"][1] == pytest.approx(0.2) and tl["clearance_m"][0] is None
     assert not any(isinstance(v, float) and math.isnan(v) for v in tl["latency_p99_us"])
+
+
+def summarised(host: dict) -> dict:
+    """A report with what the summary prints."""
+    return minimal_report(host=host, wall_s=20.0, cycles=20000, rate_hz=1000.0, plant_processes=1, cycles_missed=10,
+                          deadline_misses={"axis0": 10}, min_clearance_m=0.1,
+                          cycle_latency_us={"p50": 300.0, "p99": 600.0, "p999": 700.0, "max": 900.0},
+                          services={"plant": {"rss_growth_mb_per_h": 0.1, "cpu_mean_pct": 30.0}})
+
+
+def test_host_steal_time_is_binned_per_second_and_the_misses_it_explains_are_counted():
+    data = soak.SoakData(t0_wall_s=10.0, ticks_per_s=100.0, cpus=2)
+    for k in range(1, 31):  # 3 s of reports; 10 misses in each report of the second second
+        data.deadline.add(10.0 + 0.1 * k, report(100 * k, 10 * max(0, min(k, 20) - 10), 0.1 * k))
+    # one sample a second; the host takes 10 ticks (0.1 s of one CPU) during the second second only
+    data.steal = [(10.0, 500), (11.0, 500), (12.0, 510), (13.0, 510)]
+    tl = data.timeline()
+    assert tl["steal_pct"][:3] == [pytest.approx(0.0), pytest.approx(5.0), pytest.approx(0.0)], \
+        "0.1 s of one of two CPUs in a second is 5 %, in the second it was taken in"
+    host = data.steal_summary()
+    assert host["steal_pct"] == pytest.approx(100 * 10 / 100 / 3.0 / 2)
+    assert host["seconds_with_steal"] == 1 and host["seconds"] == 3
+    assert host["cycles_missed_in_them"] == 90 and host["share_of_missed"] == pytest.approx(0.9), \
+        "90 of the 100 missed cycles fell in the second the host took time"
+    assert "90 % of the missed cycles (90) fell in those seconds" in soak.summary_text(summarised(host))
+
+
+def test_a_run_without_steal_samples_says_nothing_about_the_host():
+    host = soak.SoakData().steal_summary()
+    assert host["steal_pct"] is None and host["share_of_missed"] is None
+    assert "steal" not in soak.summary_text(summarised(host))
+
+
+def test_steal_ticks_reads_the_eighth_counter_of_the_cpu_line(tmp_path):
+    from marble.runtime.service import steal_ticks
+
+    stat = tmp_path / "stat"
+    stat.write_text("cpu  1766513 29349 566027 2140728 5841 0 96028 2558 0 0\ncpu0 1 2 3 4 5 6 7 8 9 10\n")
+    assert steal_ticks(str(stat)) == 2558
+    assert steal_ticks(str(tmp_path / "missing")) == 0, "no /proc/stat (not Linux): unknown, not an error"
