@@ -9,7 +9,6 @@ from collections.abc import Sequence
 import psutil
 
 from marble.runtime.service import steal_ticks
-from marble.soak import service_name
 
 __all__ = ["TreeCpu", "nearest_rank", "steal_percent", "steal_ticks"]
 
@@ -35,6 +34,8 @@ class TreeCpu:
         self._cpu: dict[int, tuple[str, float, float]] = {}  # pid: (service, CPU seconds, seconds alive)
 
     def sample(self) -> None:
+        from marble.soak import service_name
+
         for top in self._tops:
             try:
                 family = [top, *top.children(recursive=True)]
