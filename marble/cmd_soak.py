@@ -137,6 +137,28 @@ class SoakRun:
             pass
         return out
 
+    def probe(self, period_s: float = 0.01) -> None:
+        """The machine's wake-up probe: a one-byte round trip through pipes with a child process that echoes it,
+        every ``period_s``. It stops with the soak, or when the child is gone."""
+        child = subprocess.Popen([sys.executable, "-c", _ECHO], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                 bufsize=0)
+        assert child.stdin is not None and child.stdout is not None
+        w, r = child.stdin.fileno(), child.stdout.fileno()
+        try:
+            while not self.stop.wait(period_s):
+                t = time.perf_counter()
+                os.write(w, b"x")
+                if not os.read(r, 1):
+                    return
+                rtt_us = (time.perf_counter() - t) * 1e6
+                with self.lock:
+                    self.data.hops.add(self.now(), rtt_us)
+        except OSError:
+            return
+        finally:
+            child.kill()
+            child.wait()
+
     def sampler(self, period_s: float) -> None:
         import psutil
 
@@ -271,6 +293,10 @@ class SoakRun:
                 psutil.Process(pid).kill()
 
 
+# the probe's other end: echo every byte back (a blocked read woken by a write, as every hop of the loop is)
+_ECHO = "import os\nwhile (b := os.read(0, 1)):\n    os.write(1, b)\n"
+
+
 def _interrupt(_signum: int, _frame: object) -> None:
     raise KeyboardInterrupt
 
@@ -313,7 +339,8 @@ def drive(run: SoakRun, up_report: Path, up_log: Path, plan: list[tuple[float, s
         # land after marble up released its signal handlers, and its report would be lost)
         run.up = subprocess.Popen(run.up_argv(up_report), stdin=subprocess.DEVNULL, stdout=log,
                                   stderr=subprocess.STDOUT, start_new_session=True)
-    threads = [threading.Thread(target=run.sampler, args=(sample_s,), daemon=True)]
+    threads = [threading.Thread(target=run.sampler, args=(sample_s,), daemon=True),
+               threading.Thread(target=run.probe, daemon=True)]
     if plan:
         threads.append(threading.Thread(target=run.injector, args=(plan,), daemon=True))
     bus, interrupted = None, False

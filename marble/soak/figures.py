@@ -244,6 +244,58 @@ class ResourceLog:
 
 
 
+class HopProbe:
+    """Round trips of the machine's own wake-up probe: a one-byte pipe ping-pong with a second process, a few times
+    per second of wall time (``marble.cmd_soak`` runs it). Every hop of the loop is such a wake-up of another
+    process; when the host makes them slow, the loop misses, with or without any steal time to show for it.
+
+    Kept per second (median, p99, max) and in one histogram of 10 us bins for the run, not sample by sample."""
+
+    BIN_US = 10.0
+    N_BINS = 5000  # up to 50 ms; later goes in the last bin
+
+    def __init__(self) -> None:
+        self.per_s: dict[int, tuple[float, float, float]] = {}  # second of wall time: (median, p99, max), us
+        self._second: int | None = None
+        self._current: list[float] = []
+        self._hist = [0] * self.N_BINS
+        self.count = 0
+
+    def add(self, wall_s: float, rtt_us: float) -> None:
+        second = int(wall_s // 1.0)
+        if second != self._second:
+            self._close()
+            self._second = second
+        self._current.append(rtt_us)
+        self._hist[min(int(rtt_us / self.BIN_US), self.N_BINS - 1)] += 1
+        self.count += 1
+
+    def _close(self) -> None:
+        if self._second is not None and self._current:
+            xs = sorted(self._current)
+            self.per_s[self._second] = (_rank(xs, 0.5), _rank(xs, 0.99), xs[-1])
+        self._current = []
+
+    def finish(self) -> None:
+        """Close the second in progress (at the end of the run)."""
+        self._close()
+        self._second = None
+
+    def quantile(self, p: float) -> float | None:
+        if self.count == 0:
+            return None
+        rank, seen = p * self.count, 0
+        for i, n in enumerate(self._hist):
+            seen += n
+            if seen >= rank and n:
+                return (i + 0.5) * self.BIN_US
+        return (self.N_BINS - 0.5) * self.BIN_US
+
+
+def _rank(xs: Sequence[float], p: float) -> float:
+    return xs[min(len(xs) - 1, round(p * (len(xs) - 1)))]
+
+
 @dataclass
 class SoakData:
     deadline: DeadlineSeries = field(default_factory=DeadlineSeries)
@@ -256,6 +308,7 @@ class SoakData:
     steal: list[tuple[float, int]] = field(default_factory=list)
     ticks_per_s: float = 100.0
     cpus: int = 1
+    hops: HopProbe = field(default_factory=HopProbe)  # the machine's wake-up probe, keyed by wall_s
 
     def steal_per_bin(self, bin_s: float = 1.0) -> dict[int, float]:
         """Percent of the machine's CPU time the host took, per bin of wall time since t0 (each interval between
@@ -271,9 +324,10 @@ class SoakData:
     def steal_summary(self) -> dict[str, Any]:
         """The host's share of the CPUs over the run, and how many of the missed cycles fell in the seconds when
         it took some: misses that the loop could not have helped are told apart from its own."""
+        probe = self.probe_summary()
         if len(self.steal) < 2:
             return {"steal_pct": None, "seconds_with_steal": 0, "seconds": 0, "cycles_missed_in_them": 0,
-                    "share_of_missed": None}
+                    "share_of_missed": None, **probe}
         (ta, na), (tb, nb) = self.steal[0], self.steal[-1]
         per_bin = self.steal_per_bin()
         stolen = {k for k, v in per_bin.items() if v > 0.0}
@@ -285,11 +339,25 @@ class SoakData:
                 in_stolen += m
         return {"steal_pct": 100.0 * (nb - na) / self.ticks_per_s / max(tb - ta, 1e-9) / self.cpus,
                 "seconds_with_steal": len(stolen), "seconds": len(per_bin), "cycles_missed_in_them": in_stolen,
-                "share_of_missed": in_stolen / missed if missed else None}
+                "share_of_missed": in_stolen / missed if missed else None, **probe}
+
+    def probe_summary(self) -> dict[str, Any]:
+        """The wake-up probe over the run: round-trip p50/p99, and the p99 of each minute (first, best, worst)."""
+        hp = self.hops
+        hp.finish()
+        t0 = self.t0_wall_s or 0.0
+        minutes: dict[int, list[float]] = {}
+        for second, (_, p99, _) in hp.per_s.items():
+            minutes.setdefault(int((second - t0) // 60.0), []).append(p99)
+        by_minute = [sorted(v)[len(v) // 2] for _, v in sorted(minutes.items())]  # median per-second p99
+        return {"probe_rtt_p50_us": hp.quantile(0.5), "probe_rtt_p99_us": hp.quantile(0.99),
+                "probe_round_trips": hp.count,
+                "probe_p99_by_minute_us": {"first": by_minute[0], "best": min(by_minute), "worst": max(by_minute)}
+                if by_minute else None}
 
     def timeline(self, bin_s: float = 1.0) -> dict[str, list[float | None]]:
         """Per bin of wall time since t0: cycles missed, worst window p50/p99 latency, smallest clearance, the
-        host's steal time (None where it was not sampled)."""
+        host's steal time and the wake-up probe's p99 (None where they were not sampled)."""
         t0 = self.t0_wall_s or 0.0
         bins: dict[int, list[float]] = {}
         for _a, b, _n, m in self.deadline.deltas():
@@ -303,6 +371,7 @@ class SoakData:
             x = bins.setdefault(k, [0.0, 0.0, 0.0, math.inf])
             x[3] = min(x[3], c)
         steal = self.steal_per_bin(bin_s)
+        self.hops.finish()
         keys = sorted(k for k in bins if k >= 0)
         return {
             "t_s": [k * bin_s for k in keys],
@@ -311,4 +380,12 @@ class SoakData:
             "latency_p99_us": [bins[k][2] for k in keys],
             "clearance_m": [bins[k][3] if math.isfinite(bins[k][3]) else None for k in keys],
             "steal_pct": [steal.get(k) for k in keys],
+            "probe_rtt_p99_us": [self._probe_p99(k, bin_s, t0) for k in keys],
         }
+
+    def _probe_p99(self, k: int, bin_s: float, t0: float) -> float | None:
+        """The worst per-second probe p99 within bin ``k``."""
+        first, last = math.floor(t0 + k * bin_s), math.ceil(t0 + (k + 1) * bin_s)
+        values = [v[1] for s in range(first, last) if (v := self.hops.per_s.get(s)) is not None
+                  and t0 + k * bin_s <= s + 0.5 < t0 + (k + 1) * bin_s]
+        return max(values) if values else None

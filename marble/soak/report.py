@@ -16,14 +16,19 @@ from marble.soak.figures import MB, SoakData
 
 
 def plot(data: SoakData, report: dict[str, Any], path: Path) -> Path:
-    """Latency histogram, misses over time, clearance over time, RSS per service: one PNG."""
+    """Latency histogram, misses over time, clearance over time, RSS per service, and the machine over time (the
+    wake-up probe and the host's steal time): one PNG."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     t0 = data.t0_wall_s or 0.0
-    fig, ((ax_h, ax_m), (ax_c, ax_r)) = plt.subplots(2, 2, figsize=(13, 8))
+    fig = plt.figure(figsize=(13, 11))
+    grid = fig.add_gridspec(3, 2, height_ratios=(1.0, 1.0, 0.8))
+    ax_h, ax_m = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1])
+    ax_c, ax_r = fig.add_subplot(grid[1, 0]), fig.add_subplot(grid[1, 1])
+    ax_w = fig.add_subplot(grid[2, :], sharex=ax_m)
     rows = data.deadline.rows
     p50 = [r.p50_us for r in rows if r.p50_us > 0]
     p99 = [r.p99_us for r in rows if r.p99_us > 0]
@@ -42,11 +47,22 @@ def plot(data: SoakData, report: dict[str, Any], path: Path) -> Path:
     ax_m.bar(tl["t_s"], tl["cycles_missed"], width=1.0, color="tab:red")
     ax_m.set(title=f"cycles missed per second (miss rate {100 * report['miss_rate']:.3f} %)",
              xlabel="run time, s", ylabel="cycles")
-    stolen = [(t, v) for t, v in zip(tl["t_s"], tl["steal_pct"], strict=True) if v is not None]
-    if stolen:  # what the host took: misses in those seconds are not the loop's doing
-        ax_s = ax_m.twinx()
-        ax_s.plot([t for t, _ in stolen], [v for _, v in stolen], color="tab:gray", lw=0.7, alpha=0.8)
-        ax_s.set_ylabel("host steal time, % of the CPUs", color="tab:gray")
+    # the machine: when its own wake-ups get slow, or the host takes the CPUs, the loop misses without any fault
+    probe = [(t, v) for t, v in zip(tl["t_s"], tl["probe_rtt_p99_us"], strict=True) if v is not None]
+    if probe:
+        ax_w.plot([t for t, _ in probe], [v for _, v in probe], color="tab:blue", lw=0.6)
+    ax_w.set(title="the machine: wake-up probe p99 per second (pipe ping-pong with another process) and the host's "
+             "steal time", xlabel="run time, s", ylabel="probe round trip p99, us")
+    ax_w.tick_params(axis="y", colors="tab:blue")
+    minutes: dict[int, list[float]] = {}  # steal comes in 10 ms ticks: per second it is mostly 0 or 0.5 %
+    for t, v in zip(tl["t_s"], tl["steal_pct"], strict=True):
+        if v is not None:
+            minutes.setdefault(int(t // 60), []).append(v)
+    if minutes:
+        ax_s = ax_w.twinx()
+        ax_s.step([60 * m for m in sorted(minutes)], [sum(v) / len(v) for _, v in sorted(minutes.items())],
+                  where="post", color="tab:gray", lw=1.0)
+        ax_s.set_ylabel("steal time per minute, % of the CPUs", color="tab:gray")
     clr = [(t, c) for t, c in zip(tl["t_s"], tl["clearance_m"], strict=True) if c is not None]
     if clr:
         ax_c.plot([t for t, _ in clr], [1000 * c for _, c in clr], lw=0.8)
@@ -58,7 +74,7 @@ def plot(data: SoakData, report: dict[str, Any], path: Path) -> Path:
     ax_r.set(title="RSS per service", xlabel="run time, s", ylabel="MB")
     ax_r.legend(fontsize=7, ncol=2)
     for f in data.faults:
-        for ax in (ax_m, ax_c, ax_r):
+        for ax in (ax_m, ax_c, ax_r, ax_w):
             ax.axvline(f["t_s"], color="tab:purple", ls="--", lw=0.9)
         ax_m.annotate(f"kill {f['service']}", (f["t_s"], 1.0), xycoords=("data", "axes fraction"), rotation=90,
                       va="top", ha="right", fontsize=7, color="tab:purple")
@@ -162,6 +178,11 @@ def summary_text(r: dict[str, Any]) -> str:
         + (f"; this soak {r['soak_cpu_pct']:.0f}" if "soak_cpu_pct" in r else ""),
     ]
     host = r.get("host") or {}
+    if host.get("probe_rtt_p99_us") is not None:
+        mins = host["probe_p99_by_minute_us"]
+        lines.append(f"  machine          wake-up probe (pipe ping-pong with another process) round trip p50 "
+                     f"{host['probe_rtt_p50_us']:.0f} us, p99 {host['probe_rtt_p99_us']:.0f} us; p99 per minute "
+                     f"{mins['first']:.0f} us in the first, {mins['best']:.0f} best, {mins['worst']:.0f} worst")
     if host.get("steal_pct") is not None:
         share = host["share_of_missed"]
         lines.append(f"  host             steal time {host['steal_pct']:.3f} % of the CPUs, in "

@@ -226,3 +226,30 @@ def test_steal_ticks_reads_the_eighth_counter_of_the_cpu_line(tmp_path):
     stat.write_text("cpu  1766513 29349 566027 2140728 5841 0 96028 2558 0 0\ncpu0 1 2 3 4 5 6 7 8 9 10\n")
     assert steal_ticks(str(stat)) == 2558
     assert steal_ticks(str(tmp_path / "missing")) == 0, "no /proc/stat (not Linux): unknown, not an error"
+
+
+def test_the_wake_up_probe_is_kept_per_second_and_shows_when_the_machine_slowed_down():
+    data = soak.SoakData(t0_wall_s=0.0)
+    for second in range(180):  # 100 round trips a second; from the third minute on, one in ten takes 1 ms
+        for i in range(100):
+            slow = second >= 120 and i % 10 == 0
+            data.hops.add(second + i / 100, 1000.0 if slow else 60.0 + (i % 5))
+    probe = data.probe_summary()
+    assert probe["probe_round_trips"] == 18000
+    assert 60.0 <= probe["probe_rtt_p50_us"] <= 70.0
+    assert probe["probe_rtt_p99_us"] == pytest.approx(1005.0), "1 in 30 round trips overall took 1 ms"
+    assert probe["probe_p99_by_minute_us"]["first"] == pytest.approx(64.0)
+    assert probe["probe_p99_by_minute_us"]["worst"] == pytest.approx(1000.0), "the third minute's p99 is 1 ms"
+    text = soak.summary_text(summarised(probe))
+    assert "p99 per minute 64 us in the first, 64 best, 1000 worst" in text
+
+
+def test_the_probe_lands_in_the_seconds_of_the_time_line():
+    data = soak.SoakData(t0_wall_s=10.0)
+    for k in range(1, 31):
+        data.deadline.add(10.0 + 0.1 * k, report(100 * k, 0, 0.1 * k))
+    for i in range(300):  # 100 Hz from wall 10 s to 13 s; slow in the second second of the run only
+        t = 10.0 + i / 100
+        data.hops.add(t, 900.0 if 11.0 <= t < 12.0 else 50.0)
+    tl = data.timeline()
+    assert tl["probe_rtt_p99_us"][:3] == [50.0, 900.0, 50.0]

@@ -17,7 +17,7 @@ SERVICES = {"router", "plant", "axis0", "axis1", "axis2", "perception", "supervi
 REPORT_KEYS = {"verdict", "failed", "checks", "config", "miss_rate", "miss_rate_outside_faults", "deadline_misses",
                "cycle_latency_us", "services", "min_clearance_m", "collisions", "targets_reached", "safe_stops",
                "restarts", "restarts_by_service", "recovery_s", "rejected_messages", "commands_sent",
-               "commands_acknowledged", "ack_ratio", "faults", "timeline", "marble_up", "plot"}
+               "commands_acknowledged", "ack_ratio", "faults", "timeline", "marble_up", "plot", "host"}
 
 
 def soak(tmp: Path, *args: str, timeout: float) -> tuple[int, dict, str]:
@@ -57,6 +57,13 @@ def test_short_soak_within_generous_thresholds_passes_with_a_full_report_and_a_p
     assert r["commands_sent"] == r["marble_up"]["commands_sent"]
     assert r["min_clearance_m"] is not None, "clearance to the soak scenario's invaders was measured"
     assert 15 <= len(r["timeline"]["t_s"]) <= 30, "one timeline bin per second of run"
+    host = r["host"]
+    assert host["steal_pct"] is not None and host["steal_pct"] >= 0.0 and host["seconds"] >= 15, \
+        "the host's steal time was sampled about once a second"
+    assert sum(v is not None for v in r["timeline"]["steal_pct"]) >= 15
+    assert host["probe_round_trips"] > 1000 and 0 < host["probe_rtt_p50_us"] <= host["probe_rtt_p99_us"], \
+        "the wake-up probe ran at ~100 Hz through the run"
+    assert sum(v is not None for v in r["timeline"]["probe_rtt_p99_us"]) >= 15
     png = Path(r["plot"])
     assert png.parent == tmp and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
 
