@@ -87,7 +87,8 @@ def test_cycles_completed_after_their_deadline_count_in_the_latency_figures():
     loop.run(threading.Event())
     shell.close()
     m = loop.monitor
-    assert m.missed[2] >= m.cycles - 2 and m.late[2] > 0.8 * m.cycles, "axis 2 is late every period"
+    # a period whose tick the plant itself overran (a stalled test machine) gives the late effort time to make it
+    assert m.missed[2] >= m.cycles - 2 - m.overruns and m.late[2] > 0.8 * m.cycles, "axis 2 is late every period"
     total = m.total_latency()
     assert 1000.0 <= total.p50 <= 5000.0, f"the late cycles are counted, with their real latency: {total}"
     assert m.window_latency().p50 >= 1000.0
