@@ -34,7 +34,7 @@ def plot(data: SoakData, report: dict[str, Any], path: Path) -> Path:
     p99 = [r.p99_us for r in rows if r.p99_us > 0]
     if p50:
         top = max(p99 + p50)
-        edges = np.linspace(0, top * 1.05 + 1, 60)
+        edges = np.linspace(0, top * 1.05 + 1, 60).tolist()
         ax_h.hist(p50, bins=edges, alpha=0.6, label="window p50")
         ax_h.hist(p99, bins=edges, alpha=0.6, label="window p99")
     for q, style in (("p50", "-"), ("p99", "--"), ("p999", ":")):
@@ -44,18 +44,19 @@ def plot(data: SoakData, report: dict[str, Any], path: Path) -> Path:
              xlabel="us", ylabel="deadline reports")
     ax_h.legend(fontsize=8)
     tl = data.timeline()
-    ax_m.bar(tl["t_s"], tl["cycles_missed"], width=1.0, color="tab:red")
+    t_s = [float(t or 0.0) for t in tl["t_s"]]  # the time line's seconds are never None; its figures may be
+    ax_m.bar(t_s, [float(m or 0.0) for m in tl["cycles_missed"]], width=1.0, color="tab:red")
     ax_m.set(title=f"cycles missed per second (miss rate {100 * report['miss_rate']:.3f} %)",
              xlabel="run time, s", ylabel="cycles")
     # the machine: when its own wake-ups get slow, or the host takes the CPUs, the loop misses without any fault
-    probe = [(t, v) for t, v in zip(tl["t_s"], tl["probe_rtt_p99_us"], strict=True) if v is not None]
+    probe = [(t, v) for t, v in zip(t_s, tl["probe_rtt_p99_us"], strict=True) if v is not None]
     if probe:
         ax_w.plot([t for t, _ in probe], [v for _, v in probe], color="tab:blue", lw=0.6)
     ax_w.set(title="the machine: wake-up probe p99 per second (pipe ping-pong with another process) and the host's "
              "steal time", xlabel="run time, s", ylabel="probe round trip p99, us")
     ax_w.tick_params(axis="y", colors="tab:blue")
     minutes: dict[int, list[float]] = {}  # steal comes in 10 ms ticks: per second it is mostly 0 or 0.5 %
-    for t, v in zip(tl["t_s"], tl["steal_pct"], strict=True):
+    for t, v in zip(t_s, tl["steal_pct"], strict=True):
         if v is not None:
             minutes.setdefault(int(t // 60), []).append(v)
     if minutes:
@@ -63,7 +64,7 @@ def plot(data: SoakData, report: dict[str, Any], path: Path) -> Path:
         ax_s.step([60 * m for m in sorted(minutes)], [sum(v) / len(v) for _, v in sorted(minutes.items())],
                   where="post", color="tab:gray", lw=1.0)
         ax_s.set_ylabel("steal time per minute, % of the CPUs", color="tab:gray")
-    clr = [(t, c) for t, c in zip(tl["t_s"], tl["clearance_m"], strict=True) if c is not None]
+    clr = [(t, c) for t, c in zip(t_s, tl["clearance_m"], strict=True) if c is not None]
     if clr:
         ax_c.plot([t for t, _ in clr], [1000 * c for _, c in clr], lw=0.8)
     ax_c.axhline(0, color="tab:red", lw=1)
