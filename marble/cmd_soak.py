@@ -152,7 +152,7 @@ class SoakRun:
                     return
                 rtt_us = (time.perf_counter() - t) * 1e6
                 with self.lock:
-                    self.data.hops.add(self.now(), rtt_us)
+                    self.data.add_probe(self.now(), rtt_us)
         except OSError:
             return
         finally:

@@ -341,6 +341,12 @@ class SoakData:
                 "seconds_with_steal": len(stolen), "seconds": len(per_bin), "cycles_missed_in_them": in_stolen,
                 "share_of_missed": in_stolen / missed if missed else None, **probe}
 
+    def add_probe(self, wall_s: float, rtt_us: float) -> None:
+        """One round trip of the wake-up probe; those before the loop's first deadline report (start-up, when the
+        services import and connect) are not the machine under the loop and are left out."""
+        if self.t0_wall_s is not None and wall_s >= self.t0_wall_s:
+            self.hops.add(wall_s, rtt_us)
+
     def probe_summary(self) -> dict[str, Any]:
         """The wake-up probe over the run: round-trip p50/p99, and the p99 of each minute (first, best, worst)."""
         hp = self.hops

@@ -253,3 +253,15 @@ def test_the_probe_lands_in_the_seconds_of_the_time_line():
         data.hops.add(t, 900.0 if 11.0 <= t < 12.0 else 50.0)
     tl = data.timeline()
     assert tl["probe_rtt_p99_us"][:3] == [50.0, 900.0, 50.0]
+
+
+def test_probe_round_trips_before_the_loop_started_are_left_out():
+    data = soak.SoakData()
+    data.add_probe(1.0, 5000.0)  # start-up: no deadline report yet
+    data.t0_wall_s = 2.0
+    data.add_probe(1.5, 5000.0)  # a sample taken before the first report, added late
+    for i in range(100):
+        data.add_probe(2.0 + i / 100, 50.0)
+    probe = data.probe_summary()
+    assert probe["probe_round_trips"] == 100 and probe["probe_rtt_p99_us"] == pytest.approx(55.0)
+    assert probe["probe_p99_by_minute_us"]["first"] == 50.0, "the first minute is the loop's first minute"
