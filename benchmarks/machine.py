@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Sequence
 
 import psutil
 
 from marble.runtime.service import steal_ticks
+from marble.soak.figures import nearest_rank, service_name
 
 __all__ = ["TreeCpu", "nearest_rank", "steal_percent", "steal_ticks"]
 
@@ -16,13 +16,6 @@ __all__ = ["TreeCpu", "nearest_rank", "steal_percent", "steal_ticks"]
 def steal_percent(ticks_before: int, wall_s: float) -> float:
     """Percent of the machine's CPU time the hypervisor took since ``ticks_before`` (``steal_ticks()``)."""
     return 100.0 * (steal_ticks() - ticks_before) / os.sysconf("SC_CLK_TCK") / max(wall_s, 1e-9) / (os.cpu_count() or 1)
-
-
-def nearest_rank(sorted_xs: Sequence[float], p: float) -> float:
-    """The ``p`` quantile (0..1) of already sorted values, by nearest rank; NaN when there are none."""
-    if not sorted_xs:
-        return float("nan")
-    return sorted_xs[min(len(sorted_xs) - 1, round(p * (len(sorted_xs) - 1)))]
 
 
 class TreeCpu:
@@ -34,8 +27,6 @@ class TreeCpu:
         self._cpu: dict[int, tuple[str, float, float]] = {}  # pid: (service, CPU seconds, seconds alive)
 
     def sample(self) -> None:
-        from marble.soak import service_name
-
         for top in self._tops:
             try:
                 family = [top, *top.children(recursive=True)]

@@ -232,11 +232,10 @@ class SoakRun:
         would run its --duration again), or when the loop stalls."""
         a, d = self.args, self.data
         assert self.up is not None
-        tty = self.tty
-        last_line, done_at, interrupted_at = -math.inf, None, None
         from marble.runtime.service import steal_ticks
 
-        last_steal = -math.inf
+        tty = self.tty
+        last_line, done_at, interrupted_at, last_steal = -math.inf, None, None, -math.inf
         while self.up.poll() is None:
             time.sleep(0.25)
             now = self.now()

@@ -21,6 +21,7 @@ from marble.soak.figures import (
     ResourceLog,
     SoakData,
     linear_growth,
+    nearest_rank,
     service_name,
 )
 from marble.soak.report import build_report, plot, summary_text
@@ -28,6 +29,6 @@ from marble.soak.verdict import Check, Thresholds, checks_json, evaluate, verdic
 
 __all__ = [
     "AXES", "MB", "Check", "DeadlineRow", "DeadlineSeries", "HealthBook", "Observer", "ResourceLog", "SoakData",
-    "Thresholds", "build_report", "checks_json", "evaluate", "linear_growth", "plot", "service_name", "summary_text",
-    "verdict_text",
+    "Thresholds", "build_report", "checks_json", "evaluate", "linear_growth", "nearest_rank", "plot", "service_name",
+    "summary_text", "verdict_text",
 ]

@@ -273,7 +273,7 @@ class HopProbe:
     def _close(self) -> None:
         if self._second is not None and self._current:
             xs = sorted(self._current)
-            self.per_s[self._second] = (_rank(xs, 0.5), _rank(xs, 0.99), xs[-1])
+            self.per_s[self._second] = (nearest_rank(xs, 0.5), nearest_rank(xs, 0.99), xs[-1])
         self._current = []
 
     def finish(self) -> None:
@@ -292,8 +292,11 @@ class HopProbe:
         return (self.N_BINS - 0.5) * self.BIN_US
 
 
-def _rank(xs: Sequence[float], p: float) -> float:
-    return xs[min(len(xs) - 1, round(p * (len(xs) - 1)))]
+def nearest_rank(sorted_xs: Sequence[float], p: float) -> float:
+    """The ``p`` quantile (0..1) of already sorted values, by nearest rank; NaN when there are none."""
+    if not sorted_xs:
+        return float("nan")
+    return sorted_xs[min(len(sorted_xs) - 1, round(p * (len(sorted_xs) - 1)))]
 
 
 @dataclass
@@ -319,15 +322,18 @@ class SoakData:
             x = out.setdefault(int(((ta + tb) / 2 - t0) // bin_s), [0.0, 0.0])
             x[0] += nb - na
             x[1] += tb - ta
-        return {k: 100.0 * n / self.ticks_per_s / max(dt, 1e-9) / self.cpus for k, (n, dt) in out.items()}
+        return {k: self._steal_pct(n, dt) for k, (n, dt) in out.items()}
+
+    def _steal_pct(self, ticks: float, seconds: float) -> float:
+        """``ticks`` stolen from all CPUs over ``seconds``, in percent of the machine's CPU time."""
+        return 100.0 * ticks / self.ticks_per_s / max(seconds, 1e-9) / self.cpus
 
     def steal_summary(self) -> dict[str, Any]:
         """The host's share of the CPUs over the run, and how many of the missed cycles fell in the seconds when
         it took some: misses that the loop could not have helped are told apart from its own."""
-        probe = self.probe_summary()
         if len(self.steal) < 2:
             return {"steal_pct": None, "seconds_with_steal": 0, "seconds": 0, "cycles_missed_in_them": 0,
-                    "share_of_missed": None, **probe}
+                    "share_of_missed": None}
         (ta, na), (tb, nb) = self.steal[0], self.steal[-1]
         per_bin = self.steal_per_bin()
         stolen = {k for k, v in per_bin.items() if v > 0.0}
@@ -337,9 +343,13 @@ class SoakData:
             missed += m
             if int((b - t0) // 1.0) in stolen:
                 in_stolen += m
-        return {"steal_pct": 100.0 * (nb - na) / self.ticks_per_s / max(tb - ta, 1e-9) / self.cpus,
+        return {"steal_pct": self._steal_pct(nb - na, tb - ta),
                 "seconds_with_steal": len(stolen), "seconds": len(per_bin), "cycles_missed_in_them": in_stolen,
-                "share_of_missed": in_stolen / missed if missed else None, **probe}
+                "share_of_missed": in_stolen / missed if missed else None}
+
+    def host_summary(self) -> dict[str, Any]:
+        """The machine under the loop: the host's steal time and the wake-up probe (the report's ``host``)."""
+        return {**self.steal_summary(), **self.probe_summary()}
 
     def add_probe(self, wall_s: float, rtt_us: float) -> None:
         """One round trip of the wake-up probe; those before the loop's first deadline report (start-up, when the

@@ -152,7 +152,7 @@ def build_report(data: SoakData, up: dict[str, Any] | None, up_exit_code: int, c
         "faults_injected": len(data.faults),
         "marble_up_exit_code": up_exit_code,
         "marble_up": up,
-        "host": data.steal_summary(),
+        "host": data.host_summary(),
         "timeline": data.timeline(),
     }
 
