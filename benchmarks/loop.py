@@ -7,6 +7,12 @@ on the machine affects them alike. Baselines, before and after the runs:
 
 - ping-pong back to back (the next ping as soon as the pong is back: warm CPUs) and paced at the loop's rate
   (one ping per period: the CPUs idle in between, as they do in the loop);
+- the same paced ping-pong run with the loop's settings (marble's zenoh runtime, callbacks on zenoh's thread,
+  SCHED_FIFO: benchmarks/pingpong.py --as-loop);
+- the loop's shape in bare zenoh: paced, one ping answered by three pong processes that only echo it, run with
+  the loop's settings (benchmarks/pingpong.py --pongs 3 --as-loop). Its round trip is what the plant and three
+  axes cost with no work in them; the share of its round trips longer than a period is the miss rate of a loop
+  that does nothing;
 - the cyclic floor (benchmarks/cyclic.py): a real-time thread that only wakes at each tick. The ticks it wakes
   more than a period late are deadlines no loop could have met on this machine in that minute.
 
@@ -66,6 +72,11 @@ def run_loop(rate: float, duration: float, extra: list[str], port: int,
     return data
 
 
+def _shape(r: dict[str, float]) -> str:
+    return (f"RTT p50 {r['p50_us']:.0f}  p99 {r['p99_us']:.0f}  p99.9 {r['p999_us']:.0f} us; "
+            f"{100 * r['over_period']:.3f} % longer than a period")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
@@ -97,6 +108,11 @@ def main() -> int:
     paced = run_pingpong(args.pingpong_count, 200, False, period_s=1.0 / rates[0])
     print(f"  back to back RTT p50 {base['p50_us']:.0f} us  p99 {base['p99_us']:.0f} us; paced at {rates[0]:g} Hz "
           f"RTT p50 {paced['p50_us']:.0f} us  p99 {paced['p99_us']:.0f} us", flush=True)
+    paced_loop = [run_pingpong(args.pingpong_count, 200, period_s=1.0 / rates[0], as_loop=True)]
+    print(f"  paced, with the loop's settings: {_shape(paced_loop[0])}", flush=True)
+    shape = [run_pingpong(args.pingpong_count, 200, period_s=1.0 / rates[0], pongs=3, as_loop=True)]
+    print(f"  the loop's shape (1 ping, 3 pongs, the loop's settings) at {rates[0]:g} Hz: {_shape(shape[0])}",
+          flush=True)
     floor = [run_cyclic(rates[0], args.cyclic_seconds)]
     print(f"  cyclic floor at {rates[0]:g} Hz: {describe(floor[0])}", flush=True)
     for rep in range(args.repeat):
@@ -111,14 +127,20 @@ def main() -> int:
                 results.append(r)
     base_after = run_pingpong(args.pingpong_count, 200, False)
     paced_after = run_pingpong(args.pingpong_count, 200, False, period_s=1.0 / rates[0])
+    paced_loop.append(run_pingpong(args.pingpong_count, 200, period_s=1.0 / rates[0], as_loop=True))
+    shape.append(run_pingpong(args.pingpong_count, 200, period_s=1.0 / rates[0], pongs=3, as_loop=True))
     floor.append(run_cyclic(rates[0], args.cyclic_seconds))
     rtt = (base["p50_us"] + base_after["p50_us"]) / 2
     rtt_paced = (paced["p50_us"] + paced_after["p50_us"]) / 2
+    rtt_loop = (paced_loop[0]["p50_us"] + paced_loop[1]["p50_us"]) / 2
+    rtt_shape = (shape[0]["p50_us"] + shape[1]["p50_us"]) / 2
     print(f"baseline again: back to back RTT p50 {base_after['p50_us']:.0f} us, paced {paced_after['p50_us']:.0f} us;"
           f" using the means {rtt:.0f} / {rtt_paced:.0f} us")
+    print(f"  paced with the loop's settings again: {_shape(paced_loop[1])}; using the mean p50 {rtt_loop:.0f} us")
+    print(f"  the loop's shape again: {_shape(shape[1])}; using the mean p50 {rtt_shape:.0f} us")
     print(f"  cyclic floor again: {describe(floor[1])}\n")
     print(f"{'rate':>6} {'variant':<16} {'miss %':>8} {'p50 us':>7} {'p99 us':>7} {'p99.9':>7} {'max':>7} "
-          f"{'p50/RTT':>7} {'/paced':>6} {'steal%':>6}  cpu % per process")
+          f"{'p50/RTT':>7} {'/paced':>6} {'/loop':>6} {'/shape':>6} {'steal%':>6}  cpu % per process")
     for r in results:
         if "error" in r:
             print(f"{r['rate']:>6g} {r['variant']:<16} {r['error']}")
@@ -127,9 +149,12 @@ def main() -> int:
         cpu = " ".join(f"{k}={v}" for k, v in r["cpu_percent"].items())
         print(f"{r['rate']:>6g} {r['variant']:<16} {100 * r['miss_rate']:>8.3f} {lat['p50']:>7.0f} {lat['p99']:>7.0f} "
               f"{lat['p999']:>7.0f} {lat['max']:>7.0f} {lat['p50'] / rtt:>7.2f} {lat['p50'] / rtt_paced:>6.2f} "
-              f"{r['steal_pct']:>6.2f}  {cpu}")
+              f"{lat['p50'] / rtt_loop:>6.2f} {lat['p50'] / rtt_shape:>6.2f} {r['steal_pct']:>6.2f}  {cpu}")
+    print("\n/paced: against the paced ping-pong; /loop: the same with the loop's settings; /shape: against the loop's"
+          " shape (3 pongs)")
     if args.json:
         args.json.write_text(json.dumps({"pingpong": [base, base_after], "pingpong_paced": [paced, paced_after],
+                                         "pingpong_paced_as_loop": paced_loop, "loop_shape": shape,
                                          "cyclic_floor": floor, "runs": results}, indent=2))
     return 0
 
