@@ -28,7 +28,7 @@ class PointField:
     walls: tuple[tuple[float, float, float, float, float], ...]  # nx, ny, nz, offset, k
     uniform: Vec
     n_components: int
-    vector: fields.Field  # the reference, used when there are many components
+    vector: fields.Field | None  # the reference, used (and needed) only from VECTOR_THRESHOLD components on
 
     @staticmethod
     def of(f: fields.Field) -> PointField:
@@ -53,6 +53,7 @@ def _v(a: Any) -> Vec:
 def force(pf: PointField, x: Vec) -> Vec:
     """``-grad phi_total(x)`` (N): equals :func:`marble.core.fields.force` at one point."""
     if pf.n_components >= VECTOR_THRESHOLD:
+        assert pf.vector is not None, "a PointField with many components carries its vectorised field"
         f = fields.force(pf.vector, x)  # type: ignore[arg-type]
         return (float(f[0]), float(f[1]), float(f[2]))
     px, py, pz = x

@@ -88,20 +88,46 @@ def envelope_arguments(env: Envelope) -> list[str]:
 SYMMETRY_TOL = 1e-9
 
 
+def _definite(m: T.Mat3, shift: float, sign: float = 1.0) -> bool:
+    """Is ``sign * m + shift * I`` positive definite (``shift`` > 0)? That is: is every eigenvalue of ``sign * m``
+    above ``-shift``. Pivoted LDL^T in plain floats, from the lower triangle as ``numpy.linalg.eigvalsh`` reads
+    it; the pivots of a definite matrix are stable, so a singular PSD matrix (a spring along one direction) plus
+    the small shift passes whatever the rounding of its zero eigenvalues."""
+    l10, l20, l21 = sign * m[1][0], sign * m[2][0], sign * m[2][1]
+    a = ((sign * m[0][0] + shift, l10, l20), (l10, sign * m[1][1] + shift, l21), (l20, l21, sign * m[2][2] + shift))
+    p = max((0, 1, 2), key=lambda k: a[k][k])  # the largest pivot first
+    i, j = (k for k in (0, 1, 2) if k != p)
+    pivot = a[p][p]
+    if not pivot > 0.0:  # also a NaN
+        return False
+    sii = a[i][i] - a[i][p] * a[i][p] / pivot  # the 2x2 Schur complement
+    sjj = a[j][j] - a[j][p] * a[j][p] / pivot
+    sij = a[i][j] - a[i][p] * a[j][p] / pivot
+    if sii < sjj:
+        sii, sjj = sjj, sii
+    return sii > 0.0 and sjj - sij * sij / sii > 0.0
+
+
 def _check_psd(name: str, m: T.Mat3, limit: float) -> None:
-    a = np.asarray(m, dtype=float)
-    scale = max(1.0, float(np.abs(a).max()))
-    if np.abs(a - a.T).max() > SYMMETRY_TOL * scale:
-        raise Rejected(f"{name} must be symmetric (got {a.tolist()}); send (M + M^T)/2")
-    eig = np.linalg.eigvalsh(a)
-    if eig[0] < -SYMMETRY_TOL * scale:
+    """Symmetric, eigenvalues in ``[0, limit]`` (to ``SYMMETRY_TOL`` of the largest entry). Plain floats: every
+    axis runs this for every command while its real-time callback waits for the GIL; numpy only words a refusal."""
+    scale = max(abs(v) for row in m for v in row)
+    if scale == 0.0 and limit >= 0.0:  # the common case: no spring (a reach is a valley and hills)
+        return
+    tol = SYMMETRY_TOL * max(1.0, scale)
+    if max(abs(m[1][0] - m[0][1]), abs(m[2][0] - m[0][2]), abs(m[2][1] - m[1][2])) > tol:
+        raise Rejected(f"{name} must be symmetric (got {[list(row) for row in m]}); send (M + M^T)/2")
+    if not _definite(m, tol):  # every eigenvalue > -tol
+        eig = np.linalg.eigvalsh(np.asarray(m, dtype=float))
         raise Rejected(f"{name} must be positive semi-definite; smallest eigenvalue {eig[0]:.6g} < 0")
-    if eig[-1] > limit:
+    if not _definite(m, limit + tol, -1.0):  # every eigenvalue < limit + tol
+        eig = np.linalg.eigvalsh(np.asarray(m, dtype=float))
         raise Rejected(f"{name} eigenvalue {eig[-1]:.6g} exceeds the envelope limit {limit:.6g}")
 
 
 def _check_coords(name: str, v: T.Vec3, env: Envelope) -> None:
-    if max(abs(c) for c in v) > env.max_coordinate_m:
+    lim = env.max_coordinate_m
+    if abs(v[0]) > lim or abs(v[1]) > lim or abs(v[2]) > lim:
         raise Rejected(f"{name} {v} is more than {env.max_coordinate_m} m from the origin: not in this workspace")
 
 

@@ -45,6 +45,7 @@ def kinetic_energy(q: Vec, qd: Vec, arm: ArmParams) -> float:
 def potential(pf: scalar.PointField, x: Vec) -> float:
     """``phi_total(x)`` (J): equals :func:`marble.core.fields.potential` at one point."""
     if pf.n_components >= scalar.VECTOR_THRESHOLD:
+        assert pf.vector is not None, "a PointField with many components carries its vectorised field"
         return float(core_fields.potential(pf.vector, x))  # type: ignore[arg-type]
     px, py, pz = x
     phi = -(pf.uniform[0] * px + pf.uniform[1] * py + pf.uniform[2] * pz)

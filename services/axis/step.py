@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from marble.core import arm as arm_model
 from marble.core import scalar
 from marble.messages import types as T
-from marble.messages.convert import to_field
+from marble.messages.convert import to_point_field
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,7 +40,7 @@ def compile_command(cmd: T.ImpedanceCommand, received_at_s: float, params: AxisP
     limit = params.arm.effort_limit[params.axis]
     if cmd.effort_limit is not None:
         limit = min(limit, cmd.effort_limit[params.axis])
-    return ActiveCommand(seq=cmd.seq, field=scalar.PointField.of(to_field(cmd)),
+    return ActiveCommand(seq=cmd.seq, field=to_point_field(cmd),
                          damping=tuple(float(v) for row in cmd.damping for v in row),
                          v0=(float(cmd.v0[0]), float(cmd.v0[1]), float(cmd.v0[2])), effort_limit=limit,
                          expires_at_s=received_at_s + cmd.ttl_s)
