@@ -11,6 +11,11 @@ limit; every effort is limited in interface force, magnitude and rate. A refused
 error key and the command in force stays in force; an accepted one is acknowledged at once by a health message
 carrying its seq (and then by every effort that applies it).
 
+A command costs the axis ~40 us of Python (~140 us in the running system), and the state callback cannot run
+while it holds the GIL: a state that arrived during one waited for it, and these waits were most of the loop's
+slow cycles. While states flow, the command is therefore taken up right after the axis has sent an effort, in
+the slack before the next state (it then applies from the state after that: at most one period later).
+
 Fault injection for tests (:class:`AxisFault`, off by default): drop or delay a fraction of the efforts for a
 while, to exercise the plant's deadline monitoring and the supervisor's safe stop.
 """
@@ -37,6 +42,8 @@ from marble.runtime.service import CommonConfig, ServiceShell
 from services.axis.envelope import Limiter, speed_bound
 from services.axis.step import ActiveCommand, AxisParams, compile_command, step
 
+ALIGN_FLOWING_S = 0.05  # states are flowing if one was answered this recently
+ALIGN_WAIT_S = 0.02  # the longest a command waits for the slack after an effort
 _NO_FIELD = scalar.PointField.of(Field())  # what a holding axis applies: no potential, damping only
 
 
@@ -136,6 +143,10 @@ class AxisWorker:
         self._m_min = min_end_point_mass(config.arm)
         self._state: T.PlantState | None = None  # the last state: the energy bound of a new command starts there
         self._unchecked: T.ImpedanceCommand | None = None  # accepted before any state: checked at the first one
+        self._last_state_s = -1e9  # monotonic time of the last state answered
+        self._slack = threading.Event()  # set right after an effort went out, while a command waits for it
+        self._command_waiting = False
+        self._state_thread = -1
         self._fault = _FaultInjector(config.fault) if config.fault.enabled else None
         self._commands = Decoder(
             T.ImpedanceCommand, lambda c: check_impedance(c, config.envelope, time.time(), config.arm)
@@ -149,6 +160,17 @@ class AxisWorker:
         ]
 
     def on_command(self, sample: Sample) -> None:
+        """On zenoh, a thread of its own (not the one that answers states); a bus that delivers both on one thread
+        (the in-memory one, driven synchronously) has no slack to wait for."""
+        if (time.monotonic() - self._last_state_s < ALIGN_FLOWING_S
+                and threading.get_ident() != self._state_thread):  # wait for the slack after the next effort
+            self._slack.clear()
+            self._command_waiting = True
+            self._slack.wait(ALIGN_WAIT_S)
+            self._command_waiting = False
+        self.take_command(sample)
+
+    def take_command(self, sample: Sample) -> None:
         cmd = self.shell.boundary.decode(self._commands, sample.key, sample.payload, sample.encoding)
         if cmd is None:
             return
@@ -200,7 +222,8 @@ class AxisWorker:
             if active is not None and active.seq == cmd.seq and not self._within_speed_limit(cmd, active, state):
                 self.active = active = None
                 self.shell.cmd_seq = -1
-        out = step(active, state.q, state.qd, time.monotonic(), self.params)
+        now = time.monotonic()
+        out = step(active, state.q, state.qd, now, self.params)
         self.holding = out.holding
         limit = active.effort_limit if active is not None and not out.holding else self._arm_limit
         tau = self.limiter.apply(out, state.q, state.qd, state.t_s, limit)
@@ -212,6 +235,10 @@ class AxisWorker:
         else:
             self._pub.put(payload)
         self.answered += 1
+        self._last_state_s = now
+        self._state_thread = threading.get_ident()
+        if self._command_waiting:
+            self._slack.set()
 
     def status(self) -> tuple[T.Status, str, dict[str, float]]:
         lim = self.limiter
