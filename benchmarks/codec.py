@@ -12,26 +12,14 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
-from collections.abc import Callable
 
 import msgpack
 import msgspec
+from machine import best_us
 
 from marble.messages import generate
 from marble.messages import types as T
 from marble.messages.codec import encode
-
-
-def best_us(fn: Callable[[], object], repeat: int, rounds: int = 5) -> float:
-    """The best of ``rounds`` mean times over ``repeat`` calls (us per call)."""
-    best = float("inf")
-    for _ in range(rounds):
-        t = time.perf_counter()
-        for _ in range(repeat):
-            fn()
-        best = min(best, (time.perf_counter() - t) / repeat * 1e6)
-    return best
 
 
 def time_codecs(msg: msgspec.Struct, repeat: int) -> tuple[float, float, float, float]:

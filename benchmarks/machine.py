@@ -1,16 +1,29 @@
-"""What the benchmarks share: the hypervisor's steal time, the CPU used by a process tree, percentiles."""
+"""What the benchmarks share: the hypervisor's steal time, the CPU used by a process tree, percentiles, the
+best mean time of a call."""
 
 from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 
 import psutil
 
 from marble.runtime.service import steal_ticks
 from marble.soak.figures import nearest_rank, service_name
 
-__all__ = ["TreeCpu", "nearest_rank", "steal_percent", "steal_ticks"]
+__all__ = ["TreeCpu", "best_us", "nearest_rank", "steal_percent", "steal_ticks"]
+
+
+def best_us(fn: Callable[[], object], repeat: int, rounds: int = 5) -> float:
+    """The best of ``rounds`` mean times over ``repeat`` calls (us per call)."""
+    best = float("inf")
+    for _ in range(rounds):
+        t = time.perf_counter()
+        for _ in range(repeat):
+            fn()
+        best = min(best, (time.perf_counter() - t) / repeat * 1e6)
+    return best
 
 
 def steal_percent(ticks_before: int, wall_s: float) -> float:
