@@ -58,7 +58,7 @@ def to_point_field(cmd: T.ImpedanceCommand) -> scalar.PointField:
             nx, ny, nz = (float(v) for v in c.normal)
             norm = math.sqrt(nx * nx + ny * ny + nz * nz)
             walls.append((nx / norm, ny / norm, nz / norm, float(c.offset), float(c.k)))
-        else:
+        elif isinstance(c, T.Uniform):
             ux, uy, uz = ux + float(c.force[0]), uy + float(c.force[1]), uz + float(c.force[2])
             n_uniform += 1
     n = len(springs) + len(valleys) + len(hills) + len(walls) + n_uniform

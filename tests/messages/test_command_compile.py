@@ -34,12 +34,24 @@ def _command(n_hills: int, **over: object) -> T.ImpedanceCommand:
     return T.ImpedanceCommand(**base)  # type: ignore[arg-type]
 
 
+def _rows(components: tuple) -> list[list[float]]:
+    """A PointField's components as rows of floats (a spring is its 9 stiffnesses and its x0)."""
+    return [[float(v) for part in c for v in (part if isinstance(part, tuple) else (part,))] for c in components]
+
+
 @pytest.mark.parametrize("n_hills", [0, 3, 40])
-def test_a_command_compiled_without_numpy_pushes_the_end_point_exactly_as_the_vectorised_field(n_hills):
+def test_a_command_compiled_without_numpy_is_the_vectorised_field_and_pushes_the_end_point_as_it_does(n_hills):
     cmd = _command(n_hills)
     fast, reference = to_point_field(cmd), scalar.PointField.of(to_field(cmd))
     assert fast.n_components == reference.n_components == 5 + n_hills
     assert (fast.vector is None) == (fast.n_components < scalar.VECTOR_THRESHOLD)
+    # the same components, so the energy bound (the potential) agrees as well as the force
+    for kind in ("springs", "valleys", "hills", "walls"):
+        got, want = _rows(getattr(fast, kind)), _rows(getattr(reference, kind))
+        assert len(got) == len(want), kind
+        if got:
+            np.testing.assert_allclose(got, want, rtol=1e-15, err_msg=kind)
+    np.testing.assert_allclose(fast.uniform, reference.uniform, rtol=1e-15, atol=1e-15)
     for x in RNG.uniform([0.2, -0.4, 0.3], [0.9, 0.4, 1.0], (200, 3)):
         np.testing.assert_allclose(scalar.force(fast, tuple(x)), F.force(to_field(cmd), x), rtol=1e-12, atol=1e-10,
                                    err_msg=f"{n_hills} hills at {x}")
