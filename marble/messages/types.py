@@ -141,7 +141,8 @@ class PlantState(Message, kw_only=True, frozen=True):
     v: Vec3  # end-point velocity, m/s
     f_contact: Vec3 = ZERO3  # measured interface force on the end-point (wall contact), N
     f_ext: Vec3 = ZERO3  # external disturbance applied this period, N
-    cmd_seq: int = -1  # impedance command in force in the efforts applied last period (acknowledgement)
+    # impedance command in force in the efforts applied last period (acknowledgement); -1 if one was a fallback
+    cmd_seq: int = -1
     tau: Vec3 = ZERO3  # joint efforts applied over the last period (N m, N m, N), after any fallback
 
 

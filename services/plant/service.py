@@ -250,7 +250,8 @@ class PlantLoop:
             for seq, late_us in self.gather.owe(k, self._t_pub, {i for i, t in enumerate(arrived) if t is None}):
                 self.monitor.late_latency(seq, late_us)
         tau = self._apply(actions, arrived)
-        self.cmd_seq = min(self.gather.cmd_seq)
+        # a fallback effort (reused or braked) is no command's: with one, no command is in force this period
+        self.cmd_seq = min(self.gather.cmd_seq) if complete else -1
         if self._noise_sigma:  # white noise of strength S: a force held for one period has variance S / h
             if cfg.noise_direction is None:
                 f = self.rng.normal(0.0, self._noise_sigma, 3)

@@ -97,6 +97,7 @@ def report(sup: Supervisor, children: Children, wall_s: float) -> dict[str, obje
         "max_speed_mps": m.max_speed,
         "speed_bound_mps": m.max_bound,
         "speed_bound_violations": m.bound_violations,
+        "speed_bound_violation_first": m.violations,
         "min_speed_margin_mps": m.min_bound_margin if math.isfinite(m.min_bound_margin) else None,
         "safe_stops": sup.safe_stops,
         "restarts": sum(restarts.values()),

@@ -23,6 +23,7 @@ from services.supervisor.policy import clearance
 
 BOUND_TOLERANCE = 1.02  # discretisation (zero-order hold at the axis rate) and ~float noise
 BOUND_FLOOR_MPS = 1e-6  # a command issued at rest at its minimum has a bound of 0: integrator noise is no violation
+KEPT_VIOLATIONS = 5
 
 
 class Monitor:
@@ -46,6 +47,7 @@ class Monitor:
         self.max_bound = 0.0
         self.bound_violations = 0
         self.min_bound_margin = math.inf
+        self.violations: list[dict[str, float]] = []  # the first few, for the report (what broke which bound)
         self.acked_cmd_seq = -1
         self.max_interface_force = 0.0  # largest measured |f_contact| (N)
 
@@ -60,6 +62,12 @@ class Monitor:
         st = self._state_dec.decode(sample.key, sample.payload, sample.encoding)
         if st is None:
             return
+        prev = self.state
+        if prev is not None and st.t_s < prev.t_s:
+            # a restarted plant: its arm starts again at q0, a jump no field did. The bounds were computed from the
+            # old plant's states, so they say nothing about this one; its own commands get their own bounds.
+            with self._lock:
+                self.bounds.clear()
         self.state = st
         self.states += 1
         speed = math.sqrt(st.v[0] ** 2 + st.v[1] ** 2 + st.v[2] ** 2)
@@ -76,6 +84,11 @@ class Monitor:
             self.min_bound_margin = min(self.min_bound_margin, bound - speed)
             if speed > bound * BOUND_TOLERANCE + BOUND_FLOOR_MPS:
                 self.bound_violations += 1
+                if len(self.violations) < KEPT_VIOLATIONS:
+                    self.violations.append({"state_seq": st.seq, "t_s": st.t_s, "cmd_seq": st.cmd_seq,
+                                            "speed_mps": speed, "bound_mps": bound})
+                    print(f"supervisor: speed {speed:.4f} m/s over the energy bound {bound:.4f} m/s of command "
+                          f"{st.cmd_seq} (state {st.seq}, t {st.t_s:.3f} s)", flush=True)
         inv = self.invaders
         if inv is not None and inv.invaders:
             c = clearance(st.x, inv.invaders, st.t_s - inv.t_s)

@@ -63,6 +63,35 @@ def test_a_silent_axis_gets_its_last_effort_once_then_the_brake():
     assert np.abs(loop.plant.qd).max() < 1e-3, "the braked axis holds its weight; the others compensate theirs"
 
 
+def test_a_period_with_a_fallback_effort_acknowledges_no_command():
+    """Axis 2 dies after 50 periods while the others take up a new command. Its last command is not in force in
+    the braked periods, and must not be echoed as if it were: the supervisor judges each state by the energy
+    bound of the command it echoes."""
+    net = MemoryNetwork()
+    shell = ServiceShell(CommonConfig(), "plant", net.bus())
+    loop = PlantLoop(PlantConfig(clock="realtime", duration_s=0.15, warmup_timeout_s=0.2), shell)
+    axes = net.bus()
+    dec = msgspec.msgpack.Decoder(T.PlantState)
+    pubs = {i: axes.publisher(keys.effort("arm1", i)) for i in range(3)}
+    states: list[T.PlantState] = []
+
+    def answer(sample):
+        st = dec.decode(sample.payload)
+        states.append(st)
+        g = gravity_effort(np.asarray(st.q))
+        for i, pub in pubs.items():
+            if i == 2 and st.seq >= 50:
+                continue
+            pub.put(encode(T.AxisEffort(axis=i, seq=st.seq, tau=float(g[i]), cmd_seq=5 if st.seq < 50 else 6)))
+
+    axes.subscribe(keys.state("arm1"), answer)
+    loop.run(threading.Event())
+    shell.close()
+    assert loop.monitor.missed[2] > 50, "axis 2 went silent"
+    assert {s.cmd_seq for s in states if 5 < s.seq <= 50} == {5}, "while all three answered, command 5 was in force"
+    assert {s.cmd_seq for s in states if s.seq > 51} == {-1}, "no command was in force with a braked axis"
+
+
 def test_cycles_completed_after_their_deadline_count_in_the_latency_figures():
     """Axis 2 answers every state 1.5 periods late: every cycle is a miss, and the latency says how late."""
     net = MemoryNetwork()

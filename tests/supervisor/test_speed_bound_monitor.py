@@ -53,3 +53,20 @@ def test_the_monitor_keeps_no_per_command_state_beyond_its_bounded_window():
     tracemalloc.stop()
     assert grown < 200_000, f"{grown} bytes kept for 30,000 more commands"
     assert len(mon.bounds) <= 2000
+
+
+def test_a_restarted_plant_is_not_judged_by_the_bounds_of_the_previous_plant():
+    """A new plant process starts again at its initial pose: the arm jumped there, an energy source outside the
+    field. The axes' command in force was bounded from the old plant's state, so the new plant's first states,
+    which echo that command until the next one is taken up, are not held to it; every later command is."""
+    mon = Monitor()
+    mon.add_bound(40, 0.01)  # issued near rest at the target, just before the plant was killed
+    mon.on_state(state(5000, 40, 0.005))
+    mon.on_state(state(0, 40, 0.0))  # the new plant, at rest at q0
+    mon.on_state(state(1, 40, 0.02))  # the old command pulls it toward its valley from far away
+    mon.on_state(state(2, 40, 0.04))
+    assert mon.bound_violations == 0
+    mon.add_bound(41, 0.5)  # the supervisor's first command for the new plant, bounded from its state
+    mon.on_state(state(3, 41, 0.6))
+    assert mon.bound_violations == 1, "the new plant's own commands are judged as before"
+    assert mon.violations[0]["cmd_seq"] == 41 and mon.violations[0]["state_seq"] == 3
