@@ -1,6 +1,7 @@
 """The plant loop on the in-memory bus: one step per state, fallbacks for silent axes, deterministic lockstep."""
 
 import threading
+from collections.abc import Callable
 
 import msgspec
 import numpy as np
@@ -14,7 +15,10 @@ from marble.runtime.service import CommonConfig, ServiceShell
 from services.plant.service import PlantConfig, PlantLoop
 
 
-def run_plant(clock: str, answering_axes: tuple[int, ...], duration_s: float = 0.3, tau: float = 0.0):
+def run_plant(clock: str, answering_axes: tuple[int, ...], duration_s: float = 0.3, tau: float = 0.0,
+              cmd_of: Callable[[int, int], int | None] = lambda axis, seq: 5):
+    """The plant against axes that answer every state with ``tau`` plus gravity, applying the command
+    ``cmd_of(axis, seq)``; an axis is silent for the states where it gives None."""
     net = MemoryNetwork()
     shell = ServiceShell(CommonConfig(), "plant", net.bus())
     loop = PlantLoop(PlantConfig(clock=clock, duration_s=duration_s, warmup_timeout_s=0.2,
@@ -29,7 +33,8 @@ def run_plant(clock: str, answering_axes: tuple[int, ...], duration_s: float = 0
         states.append(st)
         g = gravity_effort(np.asarray(st.q))
         for i, pub in pubs.items():
-            pub.put(encode(T.AxisEffort(axis=i, seq=st.seq, tau=tau + float(g[i]), cmd_seq=5)))
+            if (cmd := cmd_of(i, st.seq)) is not None:
+                pub.put(encode(T.AxisEffort(axis=i, seq=st.seq, tau=tau + float(g[i]), cmd_seq=cmd)))
 
     axes.subscribe(keys.state("arm1"), answer)
     loop.run(threading.Event())
@@ -67,26 +72,13 @@ def test_a_period_with_a_fallback_effort_acknowledges_no_command():
     """Axis 2 dies after 50 periods while the others take up a new command. Its last command is not in force in
     the braked periods, and must not be echoed as if it were: the supervisor judges each state by the energy
     bound of the command it echoes."""
-    net = MemoryNetwork()
-    shell = ServiceShell(CommonConfig(), "plant", net.bus())
-    loop = PlantLoop(PlantConfig(clock="realtime", duration_s=0.15, warmup_timeout_s=0.2), shell)
-    axes = net.bus()
-    dec = msgspec.msgpack.Decoder(T.PlantState)
-    pubs = {i: axes.publisher(keys.effort("arm1", i)) for i in range(3)}
-    states: list[T.PlantState] = []
 
-    def answer(sample):
-        st = dec.decode(sample.payload)
-        states.append(st)
-        g = gravity_effort(np.asarray(st.q))
-        for i, pub in pubs.items():
-            if i == 2 and st.seq >= 50:
-                continue
-            pub.put(encode(T.AxisEffort(axis=i, seq=st.seq, tau=float(g[i]), cmd_seq=5 if st.seq < 50 else 6)))
+    def cmd_of(axis: int, seq: int) -> int | None:
+        if seq < 50:
+            return 5
+        return None if axis == 2 else 6
 
-    axes.subscribe(keys.state("arm1"), answer)
-    loop.run(threading.Event())
-    shell.close()
+    loop, states = run_plant("realtime", (0, 1, 2), duration_s=0.15, cmd_of=cmd_of)
     assert loop.monitor.missed[2] > 50, "axis 2 went silent"
     assert {s.cmd_seq for s in states if 5 < s.seq <= 50} == {5}, "while all three answered, command 5 was in force"
     assert {s.cmd_seq for s in states if s.seq > 51} == {-1}, "no command was in force with a braked axis"
