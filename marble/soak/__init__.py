@@ -1,7 +1,7 @@
 """Soak runs: the figures gathered while the whole system runs (``figures``), the thresholds and the verdict
 (``verdict``), the report, its summary and the plot (``report``).
 
-Bookkeeping over decoded messages and process samples only: no bus, no processes, no clock (``marble.cmd_soak``
+Bookkeeping over decoded messages and process samples only: no bus, no processes, no clock (``marble.soak_run``
 feeds it). Times are seconds of wall clock since the soak started (``wall_s``).
 
 The plant's ``DeadlineReport`` counts are cumulative since *that plant process* started: a restarted plant starts

@@ -246,7 +246,7 @@ class ResourceLog:
 
 class HopProbe:
     """Round trips of the machine's own wake-up probe: a one-byte pipe ping-pong with a second process, a few times
-    per second of wall time (``marble.cmd_soak`` runs it). Every hop of the loop is such a wake-up of another
+    per second of wall time (``marble.soak_run`` runs it). Every hop of the loop is such a wake-up of another
     process; when the host makes them slow, the loop misses, with or without any steal time to show for it.
 
     Kept per second (median, p99, max) and in one histogram of 10 us bins for the run, not sample by sample."""

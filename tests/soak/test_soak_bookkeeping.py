@@ -6,8 +6,8 @@ import math
 import pytest
 
 from marble import soak
-from marble.cmd_soak import plan_faults
 from marble.messages import types as T
+from marble.soak_run import plan_faults
 
 
 def report(cycles: int, missed: int, t_s: float, on_time=None, p99=500.0) -> T.DeadlineReport:
