@@ -193,7 +193,7 @@ class DeadlineReport(Message, kw_only=True, frozen=True):
     late: Int3  # arrived after the deadline (previous effort reused or brake), per axis
     missing: Int3  # never arrived for that period, per axis
     brake: Int3  # periods the axis was braked (repeated misses)
-    overruns: Count  # periods the plant itself started late
+    overruns: Count  # ticks the plant woke more than half a period late (it stalled itself, then caught up)
     latency_us: Latency = Latency()  # state published -> last effort received, over the last window
     window_cycles: Count = 0
     cycles_missed: Count = 0  # periods in which at least one axis missed its deadline

@@ -40,7 +40,7 @@ class DeadlineMonitor:
     def __post_init__(self) -> None:
         self._recent = np.full(self.window, np.nan)
 
-    def close_cycle(self, arrived: list[bool], latency_us: float | None, overrun: bool) -> list[str]:
+    def close_cycle(self, arrived: list[bool], latency_us: float | None) -> list[str]:
         """Account one period; returns per axis ``"effort"``, ``"reuse"`` or ``"brake"`` (what to apply)."""
         actions = []
         any_miss = False
@@ -59,7 +59,6 @@ class DeadlineMonitor:
                 self.brake[i] += 1
                 actions.append("brake")
         self.cycles_missed += any_miss
-        self.overruns += overrun
         self._recent[self.cycles % self.window] = latency_us if latency_us is not None else np.nan
         if latency_us is not None:
             self._add(latency_us)
@@ -80,6 +79,10 @@ class DeadlineMonitor:
         self._count += 1
         if b > self._top_bin:
             self._top_bin = b
+
+    def count_overrun(self) -> None:
+        """The plant's tick woke more than half a period late: the plant itself stalled (whoever closed the cycle)."""
+        self.overruns += 1
 
     def count_late(self, axis: int) -> None:
         self.late[axis] += 1

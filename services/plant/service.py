@@ -7,7 +7,10 @@ Writes ``marble/<robot>/state`` (PlantState, once per period), ``marble/<robot>/
 
 Per period k: publish state k, gather the three efforts that answer it, apply them for one period, step. The
 last effort to arrive steps the plant right away (in the bus callback). Real time: the deadline is the next
-tick, where a cycle still open is closed with fallbacks before the next state goes out. Lockstep: the next
+tick, where a cycle still open is closed with fallbacks before the next state goes out. Behind schedule (the
+plant itself stalled: its ticks wake late, *overruns*) it catches up, and each cycle still gets
+``CATCH_UP_DEADLINE`` of a period from its state: the stall is counted once, as the plant's, instead of as a
+missed cycle of every axis per tick of the catch-up (and the axes are not braked for it). Lockstep: the next
 state goes out as soon as the step is done. A missing effort is reused once, then that axis is braked (joint
 damping, gravity held) until it answers again.
 """
@@ -36,6 +39,7 @@ from marble.runtime.service import CommonConfig, ServiceShell
 from services.plant.deadline import DeadlineMonitor
 
 Clock = Literal["realtime", "lockstep"]
+CATCH_UP_DEADLINE = 0.75  # behind schedule: a cycle closes this share of a period after its state went out
 
 
 @dataclass(frozen=True, slots=True)
@@ -237,7 +241,7 @@ class PlantLoop:
         self._open_k = k
         self._t_pub = self._publish_state(k, observe=k % self._observe_every == 0)
 
-    def _close(self, k: int, overrun: bool = False) -> bool:
+    def _close(self, k: int) -> bool:
         """Apply what arrived for state k (fallbacks for the rest) and step; False if k is not open."""
         if self._open_k != k:
             return False
@@ -245,7 +249,7 @@ class PlantLoop:
         arrived, t_last = self.gather.take()
         complete = all(t is not None for t in arrived)
         latency = (t_last - self._t_pub) * 1e6 if complete else None
-        actions = self.monitor.close_cycle([t is not None for t in arrived], latency, overrun)
+        actions = self.monitor.close_cycle([t is not None for t in arrived], latency)
         if not complete or self.gather.late_latencies:  # the rare path: no lock, no set, on a complete cycle
             for seq, late_us in self.gather.owe(k, self._t_pub, {i for i, t in enumerate(arrived) if t is None}):
                 self.monitor.late_latency(seq, late_us)
@@ -338,10 +342,13 @@ class PlantLoop:
             pause = tick - time.perf_counter()
             if pause > 0:
                 time.sleep(pause)
-            overrun = time.perf_counter() > tick + 0.5 * h
+            now = time.perf_counter()
+            if now > tick + 0.5 * h and k > 0:  # behind: catching up, the open cycle's deadline is its state's
+                self.monitor.count_overrun()
+                self.gather.wait(self._t_pub + CATCH_UP_DEADLINE * h - now)
             with self._cycle_lock:
                 if k > 0:
-                    self._close(k - 1, overrun)  # no-op when the efforts already closed it
+                    self._close(k - 1)  # no-op when the efforts already closed it
                 if self._done(stop):
                     break
                 self._open(k)

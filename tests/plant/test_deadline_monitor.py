@@ -5,11 +5,11 @@ from services.plant.deadline import DeadlineMonitor
 
 def test_a_missing_effort_is_reused_once_then_the_axis_is_braked_until_it_answers():
     m = DeadlineMonitor(reuse=1)
-    assert m.close_cycle([True, True, True], 300.0, False) == ["effort"] * 3
-    assert m.close_cycle([True, False, True], None, False) == ["effort", "reuse", "effort"]
-    assert m.close_cycle([True, False, True], None, False) == ["effort", "brake", "effort"]
-    assert m.close_cycle([True, False, True], None, False)[1] == "brake"
-    assert m.close_cycle([True, True, True], 310.0, False)[1] == "effort", "an answer ends the brake"
+    assert m.close_cycle([True, True, True], 300.0) == ["effort"] * 3
+    assert m.close_cycle([True, False, True], None) == ["effort", "reuse", "effort"]
+    assert m.close_cycle([True, False, True], None) == ["effort", "brake", "effort"]
+    assert m.close_cycle([True, False, True], None)[1] == "brake"
+    assert m.close_cycle([True, True, True], 310.0)[1] == "effort", "an answer ends the brake"
     assert m.missed == [0, 3, 0] and m.brake == [0, 2, 0] and m.cycles_missed == 3 and m.cycles == 5
     assert abs(m.miss_rate - 0.6) < 1e-12
 
@@ -17,7 +17,9 @@ def test_a_missing_effort_is_reused_once_then_the_axis_is_braked_until_it_answer
 def test_report_counts_late_separately_and_gives_latency_percentiles():
     m = DeadlineMonitor(window=100)
     for i in range(1000):
-        m.close_cycle([True, True, i % 100 != 0], float(200 + i % 100), i == 5)
+        m.close_cycle([True, True, i % 100 != 0], float(200 + i % 100))
+        if i == 5:
+            m.count_overrun()
     m.count_late(2)
     r = m.report(stamp_s=1.0, t_s=1.0, rate_hz=1000.0, clock="realtime")
     assert r.cycles == 1000 and r.overruns == 1 and r.on_time == (1000, 1000, 990)
@@ -33,7 +35,7 @@ def test_window_percentiles_equal_numpys_and_incomplete_cycles_are_left_out():
     m = DeadlineMonitor(window=500)
     lat = rng.gamma(4.0, 80.0, 1700)
     for i, x in enumerate(lat):
-        m.close_cycle([True, True, i % 7 != 0], None if i % 7 == 0 else float(x), False)
+        m.close_cycle([True, True, i % 7 != 0], None if i % 7 == 0 else float(x))
     kept = np.array([x for i, x in enumerate(lat) if i % 7 != 0 and i >= 1700 - 500])
     w = m.window_latency()
     for got, p in ((w.p50, 50), (w.p99, 99), (w.p999, 99.9)):
@@ -53,7 +55,7 @@ def test_total_percentiles_equal_those_of_the_full_histogram():
     m = DeadlineMonitor()
     lat = np.concatenate([rng.gamma(4.0, 80.0, 20000), rng.uniform(900, 30000, 50)])
     for x in lat:
-        m.close_cycle([True, True, True], float(x), False)
+        m.close_cycle([True, True, True], float(x))
     bins = np.minimum((lat / BIN_US).astype(int), 19999)
     cdf = np.cumsum(np.bincount(bins, minlength=20000))
     t = m.total_latency()

@@ -113,3 +113,50 @@ def test_cycles_completed_after_their_deadline_count_in_the_latency_figures():
     total = m.total_latency()
     assert 1000.0 <= total.p50 <= 5000.0, f"the late cycles are counted, with their real latency: {total}"
     assert m.window_latency().p50 >= 1000.0
+
+
+def test_after_a_stall_of_the_plant_it_catches_up_without_failing_the_axes():
+    """The plant process stalls for 100 ms (one step takes that long). It then runs behind its ticks and catches
+    up; the axes still answer every state within a fraction of a period, so the stall must read as the plant's
+    late ticks (overruns), not as ~100 missed cycles of every axis with the arm braked through them."""
+    import queue
+    import time
+
+    net = MemoryNetwork()
+    shell = ServiceShell(CommonConfig(), "plant", net.bus())
+    loop = PlantLoop(PlantConfig(clock="realtime", duration_s=0.4, warmup_timeout_s=0.2), shell)
+    axes = net.bus()
+    dec = msgspec.msgpack.Decoder(T.PlantState)
+    pubs = {i: axes.publisher(keys.effort("arm1", i)) for i in range(3)}
+    inbox: queue.Queue = queue.Queue()
+
+    def worker():  # the axes answer from another thread, ~0.1 ms after the state, as over a real bus
+        while (st := inbox.get()) is not None:
+            time.sleep(1e-4)
+            g = gravity_effort(np.asarray(st.q))
+            for i, pub in pubs.items():
+                pub.put(encode(T.AxisEffort(axis=i, seq=st.seq, tau=float(g[i]), cmd_seq=5)))
+
+    axes.subscribe(keys.state("arm1"), lambda sample: inbox.put(dec.decode(sample.payload)))
+    step, steps = loop.plant.step, []
+
+    def stalling_step(*args):
+        steps.append(None)
+        if len(steps) == 150:
+            time.sleep(0.1)
+        return step(*args)
+
+    loop.plant.step = stalling_step
+    answering = threading.Thread(target=worker, daemon=True)
+    answering.start()
+    try:
+        loop.run(threading.Event())
+    finally:
+        inbox.put(None)
+        answering.join(5.0)
+        shell.close()
+    m = loop.monitor
+    assert loop.closed == 400, "the run is 400 periods long"
+    assert m.overruns >= 50, f"the plant ran behind its ticks after the stall ({m.overruns} late ticks)"
+    assert m.cycles_missed <= 10, f"{m.cycles_missed} missed cycles: the catch-up failed the axes, not the plant"
+    assert max(m.brake) <= 10
