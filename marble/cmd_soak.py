@@ -23,7 +23,7 @@ def thresholds_from_args(args: argparse.Namespace) -> Any:
     from marble.soak import Thresholds
 
     return Thresholds(
-        max_miss_rate=args.max_miss_rate, max_collisions=args.max_collisions,
+        max_miss_rate=args.max_miss_rate, max_overrun_rate=args.max_overrun_rate, max_collisions=args.max_collisions,
         max_rss_growth_mb_per_h=args.max_rss_growth_mb_per_h, min_rss_window_s=args.min_rss_window,
         max_rss_increase_mb=args.max_rss_increase_mb,
         max_latency_p99_us=args.max_latency_p99_us, min_targets=args.min_targets, max_rejected=args.max_rejected,
@@ -137,6 +137,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
     t.add_argument("--max-miss-rate", type=float, default=0.001, metavar="F",
                    help="cycles with a missed deadline / cycles; with --faults outside the fault windows "
                    "(default: %(default)s)")
+    t.add_argument("--max-overrun-rate", type=float, default=0.001, metavar="F",
+                   help="the plant's ticks that woke more than half a period late / cycles: the plant (or the "
+                   "whole machine) stalled and caught up (default: %(default)s)")
     t.add_argument("--max-collisions", type=int, default=0, metavar="N", help="(default: %(default)s)")
     t.add_argument("--max-rss-growth-mb-per-h", type=float, default=5.0, metavar="MB",
                    help="per process, slope of a line fit (default: %(default)s)")

@@ -45,6 +45,7 @@ class DeadlineRow:
     missed: tuple[int, int, int]  # cycles - on_time, per axis
     p50_us: float  # latency over the plant's window (the last 1000 cycles)
     p99_us: float
+    overruns: int = 0  # the plant's ticks that woke more than half a period late (the plant itself stalled)
 
 
 class DeadlineSeries:
@@ -62,7 +63,8 @@ class DeadlineSeries:
             self.last[-1] = r
         missed = tuple(r.cycles - ok for ok in r.on_time)
         self.rows.append(DeadlineRow(wall_s, len(self.last) - 1, r.t_s, r.cycles, r.cycles_missed,
-                                     missed, r.latency_us.p50, r.latency_us.p99))  # type: ignore[arg-type]
+                                     missed, r.latency_us.p50, r.latency_us.p99,  # type: ignore[arg-type]
+                                     r.overruns))
 
     @property
     def sim_s(self) -> float:
@@ -107,6 +109,22 @@ class DeadlineSeries:
                 out.append((row.wall_s - row.t_s, row.wall_s, row.cycles, row.cycles_missed))
             prev = row
         return out
+
+    def overruns_per_bin(self, t0: float, bin_s: float = 1.0) -> dict[int, int]:
+        """The plant's overrun ticks per bin of wall time since ``t0``, by the report that counted them."""
+        out: dict[int, int] = {}
+        prev: DeadlineRow | None = None
+        for row in self.rows:
+            n = row.overruns - (prev.overruns if prev is not None and prev.incarnation == row.incarnation else 0)
+            if n:
+                k = int((row.wall_s - t0) // bin_s)
+                out[k] = out.get(k, 0) + n
+            prev = row
+        return out
+
+    @property
+    def overruns(self) -> int:
+        return sum(r.overruns for r in self.last)
 
     def miss_rate_outside(self, windows: Sequence[tuple[float, float]]) -> tuple[float, int]:
         """Miss rate over the report intervals that do not overlap a fault window; and the cycles counted."""
@@ -337,15 +355,29 @@ class SoakData:
         (ta, na), (tb, nb) = self.steal[0], self.steal[-1]
         per_bin = self.steal_per_bin()
         stolen = {k for k, v in per_bin.items() if v > 0.0}
-        t0 = self.t0_wall_s or 0.0
-        missed = in_stolen = 0
-        for _a, b, _n, m in self.deadline.deltas():
-            missed += m
-            if int((b - t0) // 1.0) in stolen:
-                in_stolen += m
+        missed, in_stolen = self._missed_in(stolen)
         return {"steal_pct": self._steal_pct(nb - na, tb - ta),
                 "seconds_with_steal": len(stolen), "seconds": len(per_bin), "cycles_missed_in_them": in_stolen,
                 "share_of_missed": in_stolen / missed if missed else None}
+
+    def _missed_in(self, seconds: set[int]) -> tuple[int, int]:
+        """All missed cycles, and those whose report came in one of ``seconds`` (since t0)."""
+        t0 = self.t0_wall_s or 0.0
+        missed = inside = 0
+        for _a, b, _n, m in self.deadline.deltas():
+            missed += m
+            if int((b - t0) // 1.0) in seconds:
+                inside += m
+        return missed, inside
+
+    def stall_summary(self) -> dict[str, Any]:
+        """The plant's own stalls (or the machine's): the ticks that woke more than half a period late, the
+        seconds they fell in, and the missed cycles in those seconds. The plant catches up after a stall and
+        gives each state of the catch-up most of a period, so such a stall shows here more than as misses."""
+        stalled = {k for k, v in self.deadline.overruns_per_bin(self.t0_wall_s or 0.0).items() if v > 0}
+        missed, inside = self._missed_in(stalled)
+        return {"plant_overruns": self.deadline.overruns, "seconds_with_overruns": len(stalled),
+                "cycles_missed_in_them": inside, "share_of_missed": inside / missed if missed else None}
 
     def host_summary(self) -> dict[str, Any]:
         """The machine under the loop: the host's steal time and the wake-up probe (the report's ``host``)."""
@@ -373,7 +405,8 @@ class SoakData:
 
     def timeline(self, bin_s: float = 1.0) -> dict[str, list[float | None]]:
         """Per bin of wall time since t0: cycles missed, worst window p50/p99 latency, smallest clearance, the
-        host's steal time and the wake-up probe's p99 (None where they were not sampled)."""
+        plant's overrun ticks, the host's steal time and the wake-up probe's p99 (None where they were not
+        sampled)."""
         t0 = self.t0_wall_s or 0.0
         bins: dict[int, list[float]] = {}
         for _a, b, _n, m in self.deadline.deltas():
@@ -387,6 +420,7 @@ class SoakData:
             x = bins.setdefault(k, [0.0, 0.0, 0.0, math.inf])
             x[3] = min(x[3], c)
         steal = self.steal_per_bin(bin_s)
+        overruns = self.deadline.overruns_per_bin(t0, bin_s)
         self.hops.finish()
         keys = sorted(k for k in bins if k >= 0)
         return {
@@ -395,6 +429,7 @@ class SoakData:
             "latency_p50_us": [bins[k][1] for k in keys],
             "latency_p99_us": [bins[k][2] for k in keys],
             "clearance_m": [bins[k][3] if math.isfinite(bins[k][3]) else None for k in keys],
+            "plant_overruns": [float(overruns.get(k, 0)) for k in keys],
             "steal_pct": [steal.get(k) for k in keys],
             "probe_rtt_p99_us": [self._probe_p99(k, bin_s, t0) for k in keys],
         }

@@ -45,7 +45,11 @@ def plot(data: SoakData, report: dict[str, Any], path: Path) -> Path:
     ax_h.legend(fontsize=8)
     tl = data.timeline()
     t_s = [float(t or 0.0) for t in tl["t_s"]]  # the time line's seconds are never None; its figures may be
-    ax_m.bar(t_s, [float(m or 0.0) for m in tl["cycles_missed"]], width=1.0, color="tab:red")
+    ax_m.bar(t_s, [float(m or 0.0) for m in tl["cycles_missed"]], width=1.0, color="tab:red", label="cycles missed")
+    if any(tl["plant_overruns"]):  # the plant's own stalls: its catch-up ticks close before any axis could answer
+        ax_m.plot(t_s, [float(v or 0.0) for v in tl["plant_overruns"]], "k.", ms=3,
+                  label="the plant's ticks that woke > half a period late")
+        ax_m.legend(fontsize=8)
     ax_m.set(title=f"cycles missed per second (miss rate {100 * report['miss_rate']:.3f} %)",
              xlabel="run time, s", ylabel="cycles")
     # the machine: when its own wake-ups get slow, or the host takes the CPUs, the loop misses without any fault
@@ -153,6 +157,7 @@ def build_report(data: SoakData, up: dict[str, Any] | None, up_exit_code: int, c
         "marble_up_exit_code": up_exit_code,
         "marble_up": up,
         "host": data.host_summary(),
+        "plant_stalls": data.stall_summary(),
         "timeline": data.timeline(),
     }
 
@@ -191,6 +196,13 @@ def summary_text(r: dict[str, Any]) -> str:
                      + ("no missed cycles" if share is None else
                         f"{100 * share:.0f} % of the missed cycles ({host['cycles_missed_in_them']}) fell in those "
                         "seconds"))
+    stalls = r.get("plant_stalls") or {}
+    if stalls.get("plant_overruns"):
+        share = stalls["share_of_missed"]
+        lines.append(f"  plant stalls     the plant woke more than half a period late on "
+                     f"{stalls['plant_overruns']} ticks, in {stalls['seconds_with_overruns']} s"
+                     + ("" if share is None else f"; {100 * share:.0f} % of the missed cycles "
+                        f"({stalls['cycles_missed_in_them']}) fell in those seconds"))
     if r["faults"]:
         rec = [f["recovered_s"] for f in r["faults"]]
         lines.append(f"  faults           {len(r['faults'])} injected "

@@ -10,6 +10,10 @@ from typing import Any
 @dataclass(frozen=True, slots=True)
 class Thresholds:
     max_miss_rate: float = 0.001
+    # the plant's late ticks: its clock slipped (a stall of the plant or of the whole machine), which a real arm's
+    # interface would see as a silent controller when the machine stalled. Judged beside the misses, so that the
+    # plant's catch-up, which spares the axes the blame, does not make the verdict any easier
+    max_overrun_rate: float = 0.001
     max_collisions: int = 0
     max_rss_growth_mb_per_h: float = 5.0
     # Shorter fits say nothing per hour: RSS steps by ~1-2 MB at once under load bursts, which over a 90 s fit
@@ -45,6 +49,11 @@ def evaluate(r: dict[str, Any], th: Thresholds, *, faults: bool) -> list[Check]:
     rate_key = "miss_rate_outside_faults" if faults else "miss_rate"
     checks.append(Check("miss rate" + (" outside fault windows" if faults else ""), "--max-miss-rate",
                         r[rate_key], th.max_miss_rate, r[rate_key] <= th.max_miss_rate))
+    stalls = r.get("plant_stalls")  # absent from the reports of older soaks
+    if stalls is not None and r["cycles"]:
+        rate = stalls["plant_overruns"] / r["cycles"]
+        checks.append(Check("plant overruns", "--max-overrun-rate", rate, th.max_overrun_rate,
+                            rate <= th.max_overrun_rate, f"{stalls['plant_overruns']} late ticks"))
     checks.append(Check("collisions", "--max-collisions", r["collisions"], th.max_collisions,
                         r["collisions"] <= th.max_collisions))
     services = r["services"]

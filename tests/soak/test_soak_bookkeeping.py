@@ -10,10 +10,10 @@ from marble.messages import types as T
 from marble.soak_run import plan_faults
 
 
-def report(cycles: int, missed: int, t_s: float, on_time=None, p99=500.0) -> T.DeadlineReport:
+def report(cycles: int, missed: int, t_s: float, on_time=None, p99=500.0, overruns=0) -> T.DeadlineReport:
     ok = on_time or (cycles - missed,) * 3
     return T.DeadlineReport(stamp_s=0.0, t_s=t_s, rate_hz=1000.0, clock="realtime", cycles=cycles,
-                            on_time=ok, late=(0, 0, 0), missing=(0, 0, 0), brake=(0, 0, 0), overruns=0,
+                            on_time=ok, late=(0, 0, 0), missing=(0, 0, 0), brake=(0, 0, 0), overruns=overruns,
                             cycles_missed=missed, latency_us=T.Latency(p50=300.0, p99=p99),
                             latency_total_us=T.Latency(p50=300.0, p99=p99, p999=p99 + 100, max=p99 + 200))
 
@@ -132,6 +132,20 @@ def test_a_failed_threshold_is_named_with_its_option():
     assert text.startswith("soak FAILED") and "--max-miss-rate" in text.splitlines()[0]
 
 
+def test_the_plants_late_ticks_are_judged_beside_the_misses():
+    """A stall the plant catches up from spares the axes the blame, not the verdict: its late ticks have their own
+    threshold. A report from before the figure existed is judged without it."""
+    stalls = {"plant_overruns": 250, "seconds_with_overruns": 1, "cycles_missed_in_them": 0, "share_of_missed": None}
+    checks = soak.evaluate(minimal_report(cycles=100_000, plant_stalls=stalls), soak.Thresholds(), faults=False)
+    failed = [c for c in checks if not c.passed]
+    assert [(c.name, c.value) for c in failed] == [("plant overruns", 0.0025)]
+    assert "--max-overrun-rate" in soak.verdict_text(checks).splitlines()[0]
+    ok = soak.evaluate(minimal_report(cycles=1_000_000, plant_stalls=stalls), soak.Thresholds(), faults=False)
+    assert all(c.passed for c in ok), "250 late ticks in a million are within 0.1 %"
+    assert "plant overruns" not in {c.name for c in soak.evaluate(minimal_report(cycles=100_000),
+                                                                   soak.Thresholds(), faults=False)}
+
+
 def test_rss_growth_over_a_short_fit_is_reported_but_not_judged():
     checks = {c.name: c for c in soak.evaluate(minimal_report(), soak.Thresholds(), faults=False)}
     growth = checks["RSS growth (worst process)"]
@@ -211,6 +225,27 @@ def test_host_steal_time_is_binned_per_second_and_the_misses_it_explains_are_cou
     assert host["cycles_missed_in_them"] == 90 and host["share_of_missed"] == pytest.approx(0.9), \
         "90 of the 100 missed cycles fell in the second the host took time"
     assert "90 % of the missed cycles (90) fell in those seconds" in soak.summary_text(summarised(host))
+
+
+def test_misses_in_the_seconds_the_plant_itself_stalled_are_told_apart():
+    """A 150 ms stall of the plant: it catches up tick by tick, each catch-up tick woke late (an overrun) and
+    closed before any axis could answer. Those misses are the simulator's, not the axes'; a miss elsewhere is not."""
+    data = soak.SoakData(t0_wall_s=10.0)
+    total_missed = total_overruns = 0
+    for k in range(1, 31):  # 3 s of reports
+        stalled = k == 15  # in the second second: 150 missed cycles, each an overrun tick
+        total_missed += 150 if stalled else (1 if k == 25 else 0)  # and one ordinary miss in the third second
+        total_overruns += 150 if stalled else 0
+        data.deadline.add(10.0 + 0.1 * k, report(100 * k, total_missed, 0.1 * k, overruns=total_overruns))
+    data.deadline.add(13.5, report(50, 0, 0.05, overruns=0))  # a restarted plant counts from zero again
+    tl = data.timeline()
+    assert tl["plant_overruns"][:4] == [0.0, 150.0, 0.0, 0.0], "the overruns land in the second they happened"
+    stalls = data.stall_summary()
+    assert stalls["plant_overruns"] == 150 and stalls["seconds_with_overruns"] == 1
+    assert stalls["cycles_missed_in_them"] == 150 and stalls["share_of_missed"] == pytest.approx(150 / 151)
+    text = soak.summary_text({**summarised({}), "plant_stalls": stalls})
+    assert "late on 150 ticks, in 1 s; 99 % of the missed cycles (150) fell in those seconds" in text
+    assert "plant stalls" not in soak.summary_text({**summarised({}), "plant_stalls": soak.SoakData().stall_summary()})
 
 
 def test_a_run_without_steal_samples_says_nothing_about_the_host():

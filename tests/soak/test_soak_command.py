@@ -11,13 +11,13 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 MARBLE = [sys.executable, "-m", "marble", "soak"]
 # Thresholds that any run that completes meets (the short runs check the machinery, not this machine's figures)
-GENEROUS = ["--max-miss-rate", "1", "--max-collisions", "1000000", "--max-rss-increase-mb", "1e9",
-            "--min-targets", "0", "--max-rejected", "1000000", "--min-ack-ratio", "0"]
+GENEROUS = ["--max-miss-rate", "1", "--max-overrun-rate", "1", "--max-collisions", "1000000",
+            "--max-rss-increase-mb", "1e9", "--min-targets", "0", "--max-rejected", "1000000", "--min-ack-ratio", "0"]
 SERVICES = {"router", "plant", "axis0", "axis1", "axis2", "perception", "supervisor"}
 REPORT_KEYS = {"verdict", "failed", "checks", "config", "miss_rate", "miss_rate_outside_faults", "deadline_misses",
                "cycle_latency_us", "services", "min_clearance_m", "collisions", "targets_reached", "safe_stops",
                "restarts", "restarts_by_service", "recovery_s", "rejected_messages", "commands_sent",
-               "commands_acknowledged", "ack_ratio", "faults", "timeline", "marble_up", "plot", "host"}
+               "commands_acknowledged", "ack_ratio", "faults", "timeline", "marble_up", "plot", "host", "plant_stalls"}
 
 
 def soak(tmp: Path, *args: str, timeout: float) -> tuple[int, dict, str]:
@@ -124,10 +124,10 @@ CI_MISS_GATE = "0.20"
 def test_two_minute_soak_at_1khz_loses_nothing_leaks_nothing_and_keeps_the_arm_safe(tmp_path):
     duration = os.environ.get("MARBLE_SOAK_DURATION", "120")
     code, r, out = soak(tmp_path, "--duration", duration, "--rate", "1000", "--max-miss-rate", CI_MISS_GATE,
-                        timeout=470)
+                        "--max-overrun-rate", CI_MISS_GATE, timeout=470)
     assert r["cycles"] == round(float(duration) * 1000), "every period of the run was stepped"
     judged = {c["name"] for c in r["checks"] if c["judged"]}
-    assert {"RSS increase (worst process)", "miss rate", "collisions", "commands acknowledged / sent",
+    assert {"RSS increase (worst process)", "miss rate", "plant overruns", "collisions", "commands acknowledged / sent",
             "rejected messages"} <= judged
     print(f"\nsoak figures: miss rate {100 * r['miss_rate']:.3f} % (target 0.1 %), cycle latency p50/p99 "
           f"{r['cycle_latency_us']['p50']:.0f}/{r['cycle_latency_us']['p99']:.0f} us, "
