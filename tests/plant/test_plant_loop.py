@@ -84,14 +84,19 @@ def test_a_period_with_a_fallback_effort_acknowledges_no_command():
     assert {s.cmd_seq for s in states if s.seq > 51} == {-1}, "no command was in force with a braked axis"
 
 
-def test_cycles_completed_after_their_deadline_count_in_the_latency_figures():
-    """Axis 2 answers every state 1.5 periods late: every cycle is a miss, and the latency says how late."""
+def realtime_plant(duration_s: float):
+    """A real-time plant on the in-memory bus, and the axes' side of that bus: its publishers of the efforts."""
     net = MemoryNetwork()
     shell = ServiceShell(CommonConfig(), "plant", net.bus())
-    loop = PlantLoop(PlantConfig(clock="realtime", duration_s=0.2, warmup_timeout_s=0.2), shell)
+    loop = PlantLoop(PlantConfig(clock="realtime", duration_s=duration_s, warmup_timeout_s=0.2), shell)
     axes = net.bus()
-    dec = msgspec.msgpack.Decoder(T.PlantState)
     pubs = {i: axes.publisher(keys.effort("arm1", i)) for i in range(3)}
+    return shell, loop, axes, msgspec.msgpack.Decoder(T.PlantState), pubs
+
+
+def test_cycles_completed_after_their_deadline_count_in_the_latency_figures():
+    """Axis 2 answers every state 1.5 periods late: every cycle is a miss, and the latency says how late."""
+    shell, loop, axes, dec, pubs = realtime_plant(0.2)
 
     def answer(sample):
         st = dec.decode(sample.payload)
@@ -122,12 +127,7 @@ def test_after_a_stall_of_the_plant_it_catches_up_without_failing_the_axes():
     import queue
     import time
 
-    net = MemoryNetwork()
-    shell = ServiceShell(CommonConfig(), "plant", net.bus())
-    loop = PlantLoop(PlantConfig(clock="realtime", duration_s=0.4, warmup_timeout_s=0.2), shell)
-    axes = net.bus()
-    dec = msgspec.msgpack.Decoder(T.PlantState)
-    pubs = {i: axes.publisher(keys.effort("arm1", i)) for i in range(3)}
+    shell, loop, axes, dec, pubs = realtime_plant(0.4)
     inbox: queue.Queue = queue.Queue()
 
     def worker():  # the axes answer from another thread, ~0.1 ms after the state, as over a real bus
