@@ -129,7 +129,8 @@ def test_two_minute_soak_at_1khz_loses_nothing_leaks_nothing_and_keeps_the_arm_s
     judged = {c["name"] for c in r["checks"] if c["judged"]}
     assert {"RSS increase (worst process)", "miss rate", "plant overruns", "collisions", "commands acknowledged / sent",
             "rejected messages"} <= judged
-    print(f"\nsoak figures: miss rate {100 * r['miss_rate']:.3f} % (target 0.1 %), cycle latency p50/p99 "
+    print(f"\nsoak figures: miss rate {100 * r['miss_rate']:.3f} % (target 0.1 %), plant overruns "
+          f"{100 * r['plant_stalls']['plant_overruns'] / r['cycles']:.3f} %, cycle latency p50/p99 "
           f"{r['cycle_latency_us']['p50']:.0f}/{r['cycle_latency_us']['p99']:.0f} us, "
           f"{r['collisions']} collisions, {r['targets_reached']} targets")
     assert code == 0 and r["verdict"] == "pass", f"soak failed {r['failed']}:\n{out[-4000:]}"
