@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -36,19 +35,13 @@ if str(_ROOT) not in sys.path:  # allow `python benchmarks/pingpong.py` from a c
 sys.path.insert(0, str(_ROOT / "benchmarks"))
 from machine import nearest_rank  # noqa: E402
 
-from marble.runtime.config import BusConfig  # noqa: E402
+from marble.runtime.config import BusConfig, free_port  # noqa: E402
 
 _AS_LOOP_ENV = "MARBLE_PINGPONG_AS_LOOP"  # set in an --as-loop ping process: its pongs run as the loop's too
 AS_LOOP_PRIORITY = 50  # the pongs; the ping one above (marble up's default --rt-priority for the axes)
 PING_KEY = "bench/pingpong/ping"
 PONG_KEY = "bench/pingpong/pong"
 READY_KEY = "bench/pingpong/ready"
-
-
-def free_tcp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def percentiles_us(rtts_ns: list[int]) -> dict[str, float]:
@@ -229,7 +222,7 @@ def run_pingpong(
     if via not in ("zenoh", "bus"):
         raise ValueError(f"via must be 'zenoh' or 'bus', got {via!r}")
     if transport == "tcp":
-        endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+        endpoint = f"tcp/127.0.0.1:{free_port()}"
     elif transport == "unixsock":
         endpoint = f"unixsock-stream//tmp/marble-pingpong-{os.getpid()}.sock"
     else:

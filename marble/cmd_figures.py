@@ -5,12 +5,13 @@ from __future__ import annotations
 import argparse
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from marble.runtime.config import free_port
 
 
 def cmd_fig3(args: argparse.Namespace, _: argparse.ArgumentParser) -> int:
@@ -21,19 +22,13 @@ def cmd_fig3(args: argparse.Namespace, _: argparse.ArgumentParser) -> int:
     return 0
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def record_invader_run(rrd: Path, clock: str = "lockstep", timeout_s: float = 300.0) -> None:
     """A fresh run of the invader scenario until every target is reached, recorded by a dashboard started
     first (so it sees the run from its first period, whatever order `marble up` starts its children in), on
     its own router port and robot name (so it never meets another run on this machine). A lockstep run goes
     several times faster than real time: the dashboard takes only what the figure needs (no efforts), so it
     keeps up."""
-    router, robot = f"tcp/127.0.0.1:{_free_port()}", "fig5"
+    router, robot = f"tcp/127.0.0.1:{free_port()}", "fig5"
     logs = rrd.parent / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     with open(logs / "dashboard.log", "w") as log:

@@ -16,7 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from marble.cli import positive
-from marble.soak_run import FAULT_KINDS, SoakRun, drive, free_port, plan_faults
+from marble.runtime.config import free_port
+from marble.soak_run import FAULT_KINDS, SoakRun, drive, plan_faults
 
 
 def thresholds_from_args(args: argparse.Namespace) -> Any:

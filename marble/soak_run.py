@@ -28,12 +28,6 @@ SETTLE_S = 3.0  # after a killed service is back: the rest of its fault window (
 RECOVERY_TIMEOUT_S = 30.0
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def plan_faults(duration_s: float, interval_s: float, kinds: list[str], seed: int,
                 count: int | None = None) -> list[tuple[float, str]]:
     """Seeded fault times (s after the loop started) within 10-80 % of the run, one per slot, kinds cycled in a

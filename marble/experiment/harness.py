@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -24,6 +23,7 @@ from marble.core import arm as arm_model
 from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.codec import encode
+from marble.runtime.config import free_port
 
 Arr = NDArray[np.float64]
 ROOT = Path(__file__).resolve().parents[2]
@@ -97,12 +97,6 @@ class StateRecorder:
 
 
 # --- the loop harness ---------------------------------------------------------------------------------------
-
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _mat(a: Arr) -> T.Mat3:

@@ -46,7 +46,7 @@ def plot(data: SoakData, report: dict[str, Any], path: Path) -> Path:
     tl = data.timeline()
     t_s = [float(t or 0.0) for t in tl["t_s"]]  # the time line's seconds are never None; its figures may be
     ax_m.bar(t_s, [float(m or 0.0) for m in tl["cycles_missed"]], width=1.0, color="tab:red", label="cycles missed")
-    if any(tl["plant_overruns"]):  # the plant's own stalls: its catch-up ticks close before any axis could answer
+    if any(tl["plant_overruns"]):  # the plant's own stalls (or the machine's), which it then caught up from
         ax_m.plot(t_s, [float(v or 0.0) for v in tl["plant_overruns"]], "k.", ms=3,
                   label="the plant's ticks that woke > half a period late")
         ax_m.legend(fontsize=8)

@@ -7,7 +7,6 @@ The dashboard records it (`--rrd`) while a test subscriber on the same bus captu
 from __future__ import annotations
 
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -22,18 +21,12 @@ import pytest
 from marble.messages import keys
 from marble.messages import types as T
 from marble.runtime.bus import Sample
-from marble.runtime.config import BusConfig
+from marble.runtime.config import BusConfig, free_port
 
 ROBOT = "dashtest"
 DURATION_S = 6.0  # the invader crosses the path between the first two targets at about 3-4 s
 # Real time, not lockstep: a lockstep run goes ~4-5x faster than real time here (~20 000 messages/s), more than
 # a Python subscriber (the dashboard, or this test's) receives; zenoh then drops states for it (measured).
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass

@@ -28,6 +28,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from marble.runtime.config import free_port
+
 pytestmark = pytest.mark.browser
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -44,12 +46,6 @@ def colourful_share(path: Path) -> float:
     with Image.open(path) as im:
         px = np.asarray(im.convert("RGB"), dtype=int)
     return float(((px.max(axis=2) - px.min(axis=2)) > 80).mean())
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class DevTools:

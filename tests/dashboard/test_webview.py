@@ -14,8 +14,8 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import psutil
 import pytest
-from testkit import free_port
 
+from marble.runtime.config import free_port
 from services.dashboard.webview import ViewerServer
 
 FILES = {"/index.html": b'<html><link href="https://fonts.googleapis.com/css" rel="stylesheet">viewer</html>',

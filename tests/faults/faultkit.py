@@ -24,12 +24,11 @@ from typing import Any
 
 import msgspec
 import psutil
-from testkit import free_port
 
 from marble.messages import keys
 from marble.messages import types as T
 from marble.runtime.bus import Sample
-from marble.runtime.config import BusConfig
+from marble.runtime.config import BusConfig, free_port
 from marble.runtime.zenoh_bus import ZenohBus, open_bus
 
 ROOT = Path(__file__).resolve().parents[2]

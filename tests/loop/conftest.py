@@ -8,7 +8,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from testkit import free_port
+
+from marble.runtime.config import free_port
 
 ROOT = Path(__file__).resolve().parents[2]
 MARBLE = [sys.executable, "-m", "marble"]

@@ -6,12 +6,12 @@ import time
 
 import msgspec
 import pytest
-from conftest import ROOT, free_port
+from conftest import ROOT
 
 from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.codec import encode
-from marble.runtime.config import BusConfig
+from marble.runtime.config import BusConfig, free_port
 from marble.runtime.zenoh_bus import open_bus
 
 pytestmark = pytest.mark.integration

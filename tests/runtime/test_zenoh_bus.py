@@ -18,9 +18,10 @@ from pathlib import Path
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from testkit import eventually, free_port
+from testkit import eventually
 
 from marble.runtime import JSON, MSGPACK, AsyncSubscription, BoundedQueue, BusConfig, Sample, key_expr_matches
+from marble.runtime.config import free_port
 from marble.runtime.zenoh_bus import ZenohBus, key_expr_intersects, open_bus
 
 pytestmark = pytest.mark.integration

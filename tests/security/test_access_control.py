@@ -28,12 +28,12 @@ from seckit import (
     tls_files,
     tls_session,
 )
-from testkit import eventually, free_port
+from testkit import eventually
 
 from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.codec import encode
-from marble.runtime.config import BusConfig, Mode
+from marble.runtime.config import BusConfig, Mode, free_port
 from marble.runtime.zenoh_bus import ZenohBus, open_bus
 
 pytestmark = pytest.mark.integration

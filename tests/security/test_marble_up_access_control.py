@@ -18,12 +18,12 @@ import msgspec
 import psutil
 import pytest
 from seckit import ACL, ATTACK_S, ROBOT, AxisWatch, Service, publish_repeatedly, tls_session
-from testkit import eventually, free_port
+from testkit import eventually
 
 from marble import cli, commands  # noqa: F401  (commands registers `marble up`)
 from marble.messages import keys
 from marble.messages import types as T
-from marble.runtime.config import BusConfig
+from marble.runtime.config import BusConfig, free_port
 from marble.runtime.zenoh_bus import ZenohBus, open_bus
 from services.supervisor import router_child, service_children
 from services.supervisor.cli import config_from_args

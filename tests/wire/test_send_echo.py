@@ -13,11 +13,12 @@ from pathlib import Path
 
 import msgspec
 import pytest
-from testkit import eventually, free_port
+from testkit import eventually
 
 from marble.messages import keys
 from marble.messages import types as T
 from marble.runtime import JSON, BoundedQueue, BusConfig, Sample
+from marble.runtime.config import free_port
 from marble.runtime.zenoh_bus import ZenohBus, open_bus
 
 pytestmark = pytest.mark.integration
