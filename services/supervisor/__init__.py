@@ -5,8 +5,9 @@ client), ``.../error`` (every service's rejections, for the report), liveliness 
 writes ``marble/<robot>/command/impedance`` (ImpedanceCommand, re-published every 20 ms of simulated time with
 a time-to-live), ``.../health/supervisor``, ``.../error``.
 
-Embedded (``marble up``): it also starts the router and every service as child processes and restarts the ones
-that die. In compose mode (``spawn=False``) the containers are the processes: it supervises, never spawns.
+Embedded (``marble up``): it also starts the router (not with ``--no-router``: then the services join a router
+someone else runs) and every service as child processes, and restarts the ones that die. In compose mode
+(``spawn=False``) the containers are the processes: it supervises, never spawns.
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ async def run(config: SupervisorConfig) -> dict[str, object]:
     started = time.monotonic()
     order = ["dashboard", "plant", "perception", "axis0", "axis1", "axis2", "router"]
     try:
-        if config.spawn:
+        if config.spawn and config.start_router:
             await children.start(router_child(config))
         # the supervisor itself runs at normal priority (its children would inherit SCHED_FIFO)
         own = dataclasses.replace(config.common, realtime_priority=0, cpus=(), fast_wake=False)

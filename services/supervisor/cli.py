@@ -6,6 +6,7 @@ import argparse
 import dataclasses
 import importlib.util
 import os
+import socket
 from pathlib import Path
 
 from marble.messages.validate import Envelope, parse_envelope
@@ -71,6 +72,13 @@ def add_supervisor_arguments(parser: argparse.ArgumentParser, *, embedded: bool)
             f"{DEFAULT_TLS_ROUTER_ENDPOINT})",
         )
         parser.add_argument(
+            "--no-router",
+            action="store_true",
+            help="start no router: every service connects to the one already listening at --router, e.g. another "
+            "robot's `marble up` (several robots on one zenoh network) or `python -m services.router`. It is not "
+            "restarted from here",
+        )
+        parser.add_argument(
             "--tls-dir",
             type=Path,
             default=os.environ.get("MARBLE_TLS_DIR") or None,
@@ -133,6 +141,23 @@ def _embedded_bus(bus: BusConfig, router: str | None, tls_dir: Path | None, dash
     return dataclasses.replace(bus, connect=bus.connect or (router,), tls_ca=ca, tls_cert=cert, tls_key=key), router
 
 
+def check_router_listening(endpoint: str, timeout_s: float = 2.0) -> None:
+    """``--no-router``: a TCP (or TLS) connection to the router's endpoint must open, or ValueError says what to do.
+    Without this the services would open their sessions and wait for a router that never comes."""
+    proto, _, address = endpoint.partition("/")
+    if proto not in ("tcp", "tls") or ":" not in address:
+        return  # not a socket this check can open (e.g. unixsock-stream); zenoh will say
+    host, _, port = address.rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+            pass
+    except (OSError, ValueError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc) or type(exc).__name__
+        raise ValueError(f"--no-router: no router is listening at {endpoint} ({reason}); start one there "
+                         f"(another `marble up --router {endpoint}`, or `python -m services.router --listen "
+                         f"{endpoint}`), or drop --no-router to start one with this system") from None
+
+
 def config_from_args(args: argparse.Namespace, *, embedded: bool) -> SupervisorConfig:
     common = common_config_from_args(args)
     dashboard = embedded and dashboard_available() and not getattr(args, "no_dashboard", True)
@@ -141,10 +166,13 @@ def config_from_args(args: argparse.Namespace, *, embedded: bool) -> SupervisorC
     if embedded:
         bus, router = _embedded_bus(common.bus, args.router, tls_dir, dashboard)
         common = dataclasses.replace(common, bus=bus)
+        if args.no_router:
+            check_router_listening(router)
     return SupervisorConfig(
         common=common,
         scenario=args.scenario,
         spawn=embedded,
+        start_router=embedded and not getattr(args, "no_router", False),
         rate_hz=args.rate,
         clock=args.clock,
         duration_s=args.duration,

@@ -39,6 +39,7 @@ class SupervisorConfig:
     common: CommonConfig = field(default_factory=CommonConfig)
     scenario: str = "invaders"
     spawn: bool = True
+    start_router: bool = True  # marble up --no-router: the services connect to a router someone else runs
     rate_hz: float = 1000.0
     clock: Literal["realtime", "lockstep"] = "realtime"
     duration_s: float | None = None  # simulated seconds

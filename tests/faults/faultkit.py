@@ -40,8 +40,6 @@ RT = ("--rt-priority", "50")
 RATE_HZ = 500
 
 
-
-
 def eventually(pred: Callable[[], bool], timeout_s: float, period_s: float = 0.02) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

@@ -15,8 +15,6 @@ ROOT = Path(__file__).resolve().parents[2]
 MARBLE = [sys.executable, "-m", "marble"]
 
 
-
-
 @pytest.fixture
 def marble_up(tmp_path):
     """Run ``marble up`` to completion with a private router port; returns (report dict, output)."""

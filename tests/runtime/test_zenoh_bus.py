@@ -39,10 +39,6 @@ bus.close()
 """
 
 
-
-
-
-
 class Child:
     """A child process whose stdout lines are collected by a thread (so waits can time out)."""
 

@@ -29,10 +29,6 @@ GOOD = {"ttl_s": 0.5, "x0": [0.6, 0, 0.7], "stiffness": [[300, 0, 0], [0, 300, 0
         "damping": [[30, 0, 0], [0, 30, 0], [0, 0, 30]]}
 
 
-
-
-
-
 class Child:
     """A child process; a thread collects each output stream's lines (waits can time out)."""
 

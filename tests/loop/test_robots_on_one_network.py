@@ -1,0 +1,87 @@
+"""Several robots on one zenoh network: one router, each robot a ``marble up --no-router`` on it."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from marble.messages import keys
+from marble.runtime import BusConfig
+from marble.runtime.config import free_port
+from marble.runtime.zenoh_bus import open_bus
+
+pytestmark = pytest.mark.integration
+
+ROOT = Path(__file__).resolve().parents[2]
+MARBLE = [sys.executable, "-m", "marble"]
+
+
+def up_argv(robot: str, router: str, tmp: Path, *more: str) -> list[str]:
+    return [*MARBLE, "up", "--quiet", "--no-dashboard", "--no-router", "--router", router, "--robot", robot,
+            "--report", str(tmp / f"{robot}.json"), "--log-dir", str(tmp / f"logs-{robot}"), *more]
+
+
+def test_two_robots_share_one_router_each_runs_its_own_loop_and_one_observer_sees_both(tmp_path):
+    router_ep = f"tcp/127.0.0.1:{free_port()}"
+    router = subprocess.Popen([sys.executable, "-m", "services.router", "--listen", router_ep], cwd=ROOT,
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert router.stdout is not None
+    assert router.stdout.readline().startswith(f"router ready on {router_ep}")
+    states = {"left": 0, "right": 0}
+    lock = threading.Lock()
+
+    def counter(robot: str):
+        def on_state(_sample: object) -> None:
+            with lock:
+                states[robot] += 1
+        return on_state
+
+    observer = open_bus(BusConfig(mode="client", connect=(router_ep,)))
+    procs: list[subprocess.Popen[str]] = []
+    try:
+        for robot in states:
+            observer.subscribe(keys.state(robot), counter(robot))
+        procs = [subprocess.Popen(up_argv(robot, router_ep, tmp_path, "--duration", "4"), cwd=ROOT,
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+                 for robot in states]
+        outs = [p.communicate(timeout=90)[0] for p in procs]
+        for p, out in zip(procs, outs, strict=True):
+            assert p.returncode == 0, f"marble up exited {p.returncode}:\n{out}"
+        assert router.poll() is None, "a marble up with --no-router leaves the shared router running"
+        time.sleep(0.2)
+        with lock:
+            seen = dict(states)
+    finally:
+        observer.close()
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        router.terminate()
+        router.wait(10)
+        router.stdout.close()
+    for robot in states:
+        r = json.loads((tmp_path / f"{robot}.json").read_text())
+        assert r["cycles"] == 4000, f"{robot}: its own plant stepped once per period for 4 simulated seconds"
+        assert r["collisions"] == 0, robot
+        assert "router" not in r["restarts_by_service"], robot
+        # one zenoh network: a client of the one router gets every robot's states, through it
+        assert seen[robot] > 1000, f"the observer on the shared router saw {seen[robot]} states of {robot}"
+
+
+def test_no_router_without_a_router_listening_says_what_to_do_and_starts_nothing(tmp_path):
+    router_ep = f"tcp/127.0.0.1:{free_port()}"
+    t = time.monotonic()
+    proc = subprocess.run(up_argv("arm1", router_ep, tmp_path, "--duration", "2"), cwd=ROOT, capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert f"no router is listening at {router_ep}" in proc.stderr
+    assert "python -m services.router --listen" in proc.stderr, "the message says how to start one"
+    assert not (tmp_path / "logs-arm1").exists(), "no service was started"
+    assert time.monotonic() - t < 30
