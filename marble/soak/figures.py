@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from marble.messages import types as T
-from services.supervisor.policy import clearance  # the supervisor's own definition of clearance
+from services.supervisor.policy import state_clearance  # the supervisor's own definition of clearance
 
 AXES = ("axis0", "axis1", "axis2")
 MB = 1024.0 * 1024.0
@@ -164,9 +164,9 @@ class Observer:
             self.max_cmd_seq = st.cmd_seq
             self.acknowledged += 1
         inv = self.invaders
-        if inv is None or not inv.invaders:
+        c = state_clearance(st, inv) if inv is not None and inv.invaders else None
+        if c is None:
             return
-        c = clearance(st.x, inv.invaders, st.t_s - inv.t_s if st.t_s >= inv.t_s else 0.0)
         self.min_clearance = min(self.min_clearance, c)
         if c < 0.0 and not self._in_collision:
             self.collisions += 1

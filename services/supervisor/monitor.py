@@ -19,7 +19,7 @@ from marble.messages.boundary import Boundary, ErrorTally, HotDecoder
 from marble.messages.codec import Decoder
 from marble.messages.validate import Envelope, check_invaders
 from marble.runtime.bus import Sample
-from services.supervisor.policy import clearance
+from services.supervisor.policy import state_clearance
 
 BOUND_TOLERANCE = 1.02  # discretisation (zero-order hold at the axis rate) and ~float noise
 BOUND_FLOOR_MPS = 1e-6  # a command issued at rest at its minimum has a bound of 0: integrator noise is no violation
@@ -90,8 +90,8 @@ class Monitor:
                     print(f"supervisor: speed {speed:.4f} m/s over the energy bound {bound:.4f} m/s of command "
                           f"{st.cmd_seq} (state {st.seq}, t {st.t_s:.3f} s)", flush=True)
         inv = self.invaders
-        if inv is not None and inv.invaders:
-            c = clearance(st.x, inv.invaders, st.t_s - inv.t_s)
+        c = state_clearance(st, inv) if inv is not None and inv.invaders else None
+        if c is not None:
             self.min_clearance = min(self.min_clearance, c)
             hit = c < 0.0
             if hit and not self._in_collision:

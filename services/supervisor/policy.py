@@ -201,3 +201,18 @@ def clearance(x: T.Vec3, invaders: list[T.Invader], dt_s: float = 0.0) -> float:
         d = math.dist(x, [inv.position[i] + inv.velocity[i] * dt_s for i in range(3)]) - inv.radius
         best = min(best, d)
     return best
+
+
+# Invaders stamped this much later than a state are of another plant's clock: a restarted plant counts its time from
+# 0 again at its initial pose, and until perception has seen it the invaders on the bus are the old plant's world.
+# (In one clock a state is at most a perception period, ~33 ms, older than the invaders that follow it.)
+OTHER_CLOCK_S = 0.25
+
+
+def state_clearance(st: T.PlantState, inv: T.Invaders) -> float | None:
+    """The clearance of an observed state to the invaders last published (extrapolated to the state's time when they
+    are older), or None when the invaders belong to another plant's clock and say nothing about this state."""
+    lead = inv.t_s - st.t_s
+    if lead > OTHER_CLOCK_S:
+        return None
+    return clearance(st.x, inv.invaders, max(0.0, -lead))

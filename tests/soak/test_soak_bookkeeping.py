@@ -106,6 +106,22 @@ def test_clearance_and_collisions_are_counted_from_states_and_invaders():
     assert min(ob.clearance.values()) == pytest.approx(-0.04)
 
 
+def test_a_restarted_plant_is_not_judged_against_the_invaders_of_the_previous_plants_clock():
+    # the old plant ran 421 s; an invader then sat where the new plant starts (its q0 end-point, at t = 0)
+    inv = T.Invader(id=1, position=(0.5, 0.0, 0.7), radius=0.05, velocity=(0.1, 0.0, 0.0))
+    ob = soak.Observer()
+    ob.on_invaders(T.Invaders(seq=9, stamp_s=0.0, t_s=421.0, invaders=[inv]))
+    ob.on_state(1.0, state(-1, (0.5, 0.0, 0.7), t_s=0.01))
+    assert ob.collisions == 0 and ob.min_clearance == math.inf, "another clock's invaders say nothing of this state"
+    ob.on_state(1.1, state(-1, (0.5, 0.0, 0.7), t_s=420.99))
+    assert ob.collisions == 1, "a state of the same clock inside the invader is a collision"
+    # perception down: the invaders get older than the state; they are still judged, moved on by their velocity
+    ob = soak.Observer()
+    ob.on_invaders(T.Invaders(seq=9, stamp_s=0.0, t_s=421.0, invaders=[inv]))
+    ob.on_state(2.0, state(-1, (0.56, 0.0, 0.7), t_s=421.6))
+    assert ob.collisions == 1 and ob.min_clearance == pytest.approx(-0.05)
+
+
 def test_rejections_are_summed_over_restarts_of_a_service():
     book = soak.HealthBook()
     for n in (0, 3, 5, 1, 2):  # the service restarted after 5
