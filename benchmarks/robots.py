@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -26,6 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from machine import TreeCpu, steal_percent, steal_ticks  # noqa: E402
 
+from marble.runtime.config import not_listening  # noqa: E402
+
 
 def start_router(port: int, log: Path, timeout_s: float = 30.0) -> subprocess.Popen[bytes]:
     """The one router of the network, listening once a TCP connection to it opens."""
@@ -34,11 +35,9 @@ def start_router(port: int, log: Path, timeout_s: float = 30.0) -> subprocess.Po
                                  f"tcp/127.0.0.1:{port}"], cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and proc.poll() is None:
-        try:
-            socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+        if not_listening(f"tcp/127.0.0.1:{port}") is None:
             return proc
-        except OSError:
-            time.sleep(0.1)
+        time.sleep(0.1)
     proc.kill()
     raise RuntimeError(f"the router did not listen on tcp/127.0.0.1:{port} within {timeout_s:g} s; see {log}")
 

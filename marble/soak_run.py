@@ -15,13 +15,14 @@ import os
 import random
 import shlex
 import signal
-import socket
 import subprocess
 import sys
 import threading
 import time
 from pathlib import Path
 from typing import Any
+
+from marble.runtime.config import not_listening
 
 FAULT_KINDS = ("axis", "perception", "plant", "router")
 SETTLE_S = 3.0  # after a killed service is back: the rest of its fault window (plant warm-up, links)
@@ -193,7 +194,7 @@ class SoakRun:
     def _back(self, service: str, old_pid: int, killed_t: float) -> bool:
         if service == "router":
             p = self.processes().get("router")
-            return p is not None and p.pid != old_pid and _port_open(self.args.router)
+            return p is not None and p.pid != old_pid and not_listening(self.args.router, 0.2) is None
         alive, since = self.alive.get(service, (False, 0.0))
         return alive and since > killed_t
 
@@ -287,15 +288,6 @@ def _interrupt(_signum: int, _frame: object) -> None:
     raise KeyboardInterrupt
 
 
-def _port_open(endpoint: str) -> bool:
-    host, _, port = endpoint.removeprefix("tcp/").rpartition(":")
-    try:
-        with socket.create_connection((host, int(port)), timeout=0.2):
-            return True
-    except OSError:
-        return False
-
-
 def drive(run: SoakRun, up_report: Path, up_log: Path, plan: list[tuple[float, str]], sample_s: float) -> bool:
     """Start marble up, listen, sample, inject, show progress until it ends; True if interrupted (Ctrl-C)."""
     with open(up_log, "wb") as log:
@@ -312,7 +304,8 @@ def drive(run: SoakRun, up_report: Path, up_log: Path, plan: list[tuple[float, s
     previous = signal.signal(signal.SIGTERM, _interrupt)
     try:
         # the router comes first, the plant last: listening from the router's start misses no loop message
-        while run.up.poll() is None and not _port_open(run.args.router) and run.now() < run.args.startup_timeout:
+        while (run.up.poll() is None and not_listening(run.args.router, 0.2) is not None
+               and run.now() < run.args.startup_timeout):
             time.sleep(0.05)
         if run.up.poll() is None:
             bus, subs = run.listen()

@@ -330,3 +330,17 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def not_listening(endpoint: str, timeout_s: float = 0.5) -> str | None:
+    """Why a TCP connection to a ``tcp/`` or ``tls/`` endpoint does not open right now (e.g. "Connection refused"),
+    or None when it opens. Other endpoints (e.g. ``unixsock-stream/``) are not checked: None."""
+    proto, _, address = endpoint.partition("/")
+    if proto not in ("tcp", "tls") or ":" not in address:
+        return None
+    host, _, port = address.rpartition(":")
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
+            return None
+    except (OSError, ValueError) as exc:
+        return (exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)) or type(exc).__name__

@@ -163,8 +163,7 @@ class Observer:
                 self.gaps.append((wall_s, st.cmd_seq - self.max_cmd_seq - 1))
             self.max_cmd_seq = st.cmd_seq
             self.acknowledged += 1
-        inv = self.invaders
-        c = state_clearance(st, inv) if inv is not None and inv.invaders else None
+        c = state_clearance(st, self.invaders)
         if c is None:
             return
         self.min_clearance = min(self.min_clearance, c)

@@ -6,11 +6,10 @@ import argparse
 import dataclasses
 import importlib.util
 import os
-import socket
 from pathlib import Path
 
 from marble.messages.validate import Envelope, parse_envelope
-from marble.runtime.config import DEFAULT_ROUTER_ENDPOINT, DEFAULT_TLS_ROUTER_ENDPOINT, BusConfig
+from marble.runtime.config import DEFAULT_ROUTER_ENDPOINT, DEFAULT_TLS_ROUTER_ENDPOINT, BusConfig, not_listening
 from marble.runtime.service import add_common_arguments, common_config_from_args
 from marble.scenarios import SCENARIOS
 from services.supervisor import SupervisorConfig
@@ -144,18 +143,11 @@ def _embedded_bus(bus: BusConfig, router: str | None, tls_dir: Path | None, dash
 def check_router_listening(endpoint: str, timeout_s: float = 2.0) -> None:
     """``--no-router``: a TCP (or TLS) connection to the router's endpoint must open, or ValueError says what to do.
     Without this the services would open their sessions and wait for a router that never comes."""
-    proto, _, address = endpoint.partition("/")
-    if proto not in ("tcp", "tls") or ":" not in address:
-        return  # not a socket this check can open (e.g. unixsock-stream); zenoh will say
-    host, _, port = address.rpartition(":")
-    try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s):
-            pass
-    except (OSError, ValueError) as exc:
-        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc) or type(exc).__name__
+    reason = not_listening(endpoint, timeout_s)
+    if reason is not None:
         raise ValueError(f"--no-router: no router is listening at {endpoint} ({reason}); start one there "
                          f"(another `marble up --router {endpoint}`, or `python -m services.router --listen "
-                         f"{endpoint}`), or drop --no-router to start one with this system") from None
+                         f"{endpoint}`), or drop --no-router to start one with this system")
 
 
 def config_from_args(args: argparse.Namespace, *, embedded: bool) -> SupervisorConfig:

@@ -89,8 +89,7 @@ class Monitor:
                                             "speed_mps": speed, "bound_mps": bound})
                     print(f"supervisor: speed {speed:.4f} m/s over the energy bound {bound:.4f} m/s of command "
                           f"{st.cmd_seq} (state {st.seq}, t {st.t_s:.3f} s)", flush=True)
-        inv = self.invaders
-        c = state_clearance(st, inv) if inv is not None and inv.invaders else None
+        c = state_clearance(st, self.invaders)
         if c is not None:
             self.min_clearance = min(self.min_clearance, c)
             hit = c < 0.0

@@ -209,9 +209,12 @@ def clearance(x: T.Vec3, invaders: list[T.Invader], dt_s: float = 0.0) -> float:
 OTHER_CLOCK_S = 0.25
 
 
-def state_clearance(st: T.PlantState, inv: T.Invaders) -> float | None:
+def state_clearance(st: T.PlantState, inv: T.Invaders | None) -> float | None:
     """The clearance of an observed state to the invaders last published (extrapolated to the state's time when they
-    are older), or None when the invaders belong to another plant's clock and say nothing about this state."""
+    are older), or None when there are none yet, or they belong to another plant's clock and say nothing about
+    this state."""
+    if inv is None or not inv.invaders:
+        return None
     lead = inv.t_s - st.t_s
     if lead > OTHER_CLOCK_S:
         return None
