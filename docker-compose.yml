@@ -68,7 +68,7 @@ x-health: &health
 services:
   router:
     <<: *marble
-    command: ["python", "-m", "services.router",
+    command: ["python", "-m", "marble.services.router",
               "--listen", "tcp/${MARBLE_ROUTER_BIND:-127.0.0.1}:${MARBLE_ROUTER_PORT:-7447}"]
     environment:
       <<: *bus-env
@@ -78,7 +78,7 @@ services:
 
   plant:
     <<: *marble
-    command: ["python", "-m", "services.plant", "--rate", "${MARBLE_RATE:-1000}"]
+    command: ["python", "-m", "marble.services.plant", "--rate", "${MARBLE_RATE:-1000}"]
     environment:
       <<: *rt-env
     depends_on: [router]
@@ -88,7 +88,7 @@ services:
 
   axis0:
     <<: *marble
-    command: ["python", "-m", "services.axis", "--axis", "0"]
+    command: ["python", "-m", "marble.services.axis", "--axis", "0"]
     environment:
       <<: *rt-env
     depends_on: [router]
@@ -98,7 +98,7 @@ services:
 
   axis1:
     <<: *marble
-    command: ["python", "-m", "services.axis", "--axis", "1"]
+    command: ["python", "-m", "marble.services.axis", "--axis", "1"]
     environment:
       <<: *rt-env
     depends_on: [router]
@@ -108,7 +108,7 @@ services:
 
   axis2:
     <<: *marble
-    command: ["python", "-m", "services.axis", "--axis", "2"]
+    command: ["python", "-m", "marble.services.axis", "--axis", "2"]
     environment:
       <<: *rt-env
     depends_on: [router]
@@ -118,7 +118,7 @@ services:
 
   perception:
     <<: *marble
-    command: ["python", "-m", "services.perception", "--scenario", "${MARBLE_SCENARIO:-invaders}"]
+    command: ["python", "-m", "marble.services.perception", "--scenario", "${MARBLE_SCENARIO:-invaders}"]
     environment:
       <<: *bus-env
     depends_on: [router]
@@ -130,7 +130,7 @@ services:
   # spawns; the containers are the processes and compose restarts a dead one.
   supervisor:
     <<: *marble
-    command: ["python", "-m", "services.supervisor",
+    command: ["python", "-m", "marble.services.supervisor",
               "--scenario", "${MARBLE_SCENARIO:-invaders}", "--rate", "${MARBLE_RATE:-1000}"]
     environment:
       <<: *bus-env
@@ -143,7 +143,7 @@ services:
     <<: *marble
     # Its ready line prints the viewer's address (another free port is taken if one of these is busy). It lowers
     # its own priority (nice 5): it costs ~40 % of a core and is never on the real-time path.
-    command: ["python", "-m", "services.dashboard",
+    command: ["python", "-m", "marble.services.dashboard",
               "--web-port", "${MARBLE_DASHBOARD_WEB_PORT:-9090}", "--grpc-port", "${MARBLE_DASHBOARD_GRPC_PORT:-9876}",
               "--bind", "${MARBLE_DASHBOARD_BIND:-127.0.0.1}"]
     environment:

@@ -169,10 +169,10 @@ echo "docker-check: router on $ROUTER, robot $MARBLE_ROBOT, $MARBLE_RATE Hz, pro
 
 # The dashboard is part of the system once it exists; until then the check runs everything else.
 SERVICES=(router plant axis0 axis1 axis2 perception supervisor)
-if [ -f services/dashboard/__main__.py ]; then
+if [ -f marble/services/dashboard/__main__.py ]; then
   SERVICES+=(dashboard)
 else
-  echo "docker-check: services/dashboard has no __main__.py yet: running without the dashboard service"
+  echo "docker-check: marble/services/dashboard has no __main__.py yet: running without the dashboard service"
 fi
 
 # --- engine ------------------------------------------------------------------------------------------------

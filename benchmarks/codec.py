@@ -17,7 +17,7 @@ import msgpack
 import msgspec
 from machine import best_us
 
-from marble.messages import generate
+from marble.messages import golden
 from marble.messages import types as T
 from marble.messages.codec import encode
 
@@ -38,11 +38,11 @@ def main(argv: list[str] | None = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--repeat", type=int, default=20000, help="calls per timing round (default: %(default)s)")
     args = p.parse_args(argv)
-    golden = generate.golden_vectors()
+    vectors = golden.golden_vectors()
     print(f"{'message':<14} {'bytes':>5}  {'msgspec enc':>11} {'dec':>6} {'sum':>6}   "
           f"{'msgpack-python enc':>18} {'dec':>6} {'sum':>6}   ratio")
     for name, kind in (("plant_state", T.PlantState), ("axis_effort", T.AxisEffort)):
-        msg = golden[name]
+        msg = vectors[name]
         assert isinstance(msg, kind)
         e1, d1, e2, d2 = time_codecs(msg, args.repeat)
         print(f"{name:<14} {len(encode(msg)):>5}  {e1:>11.2f} {d1:>6.2f} {e1 + d1:>6.2f}   "

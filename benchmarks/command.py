@@ -38,8 +38,8 @@ from marble.messages.convert import to_field, to_point_field  # noqa: E402
 from marble.runtime.bus import Sample  # noqa: E402
 from marble.runtime.memory import MemoryNetwork  # noqa: E402
 from marble.runtime.service import CommonConfig, ServiceShell  # noqa: E402
-from services.axis import AxisConfig, AxisWorker  # noqa: E402
-from services.supervisor.policy import PolicyParams, reach_command  # noqa: E402
+from marble.services.axis import AxisConfig, AxisWorker  # noqa: E402
+from marble.services.supervisor.policy import PolicyParams, reach_command  # noqa: E402
 
 Q, QD = (0.2, 0.35, 0.65), (0.0, 0.0, 0.0)
 MSGPACK = "application/msgpack"

@@ -1,7 +1,7 @@
 """Field evaluation per axis tick against the number of invaders (hills), with the numpy reference beside it.
 
 For N = 1, 10, 100, 1000 invaders, a reach command (a target valley plus one hill per invader) is compiled the
-way an axis worker compiles it, and one tick of :func:`services.axis.step.step` (forward kinematics, the summed
+way an axis worker compiles it, and one tick of :func:`marble.services.axis.step.step` (forward kinematics, the summed
 field's force, damping, J_i^T F, gravity) is timed, as is :func:`marble.core.fields.force` on its own (the
 vectorised reference). The axis uses plain floats below ``VECTOR_THRESHOLD`` components and the vectorised
 evaluation from there on; the issue's bar is linear growth and under 100 us per axis at 1,000.
@@ -20,8 +20,8 @@ import numpy as np
 from marble.core import fields
 from marble.core.scalar import VECTOR_THRESHOLD
 from marble.messages import types as T
-from services.axis.step import AxisParams, compile_command, step
-from services.supervisor import policy
+from marble.services.axis.step import AxisParams, compile_command, step
+from marble.services.supervisor import policy
 
 X = np.array([0.5, 0.1, 0.6])  # where the reference evaluates the field
 

@@ -10,7 +10,7 @@ from collections.abc import Callable
 import psutil
 
 from marble.runtime.service import steal_ticks
-from marble.soak.figures import nearest_rank, service_name
+from marble.tools.soak.data import nearest_rank, service_name
 
 __all__ = ["TreeCpu", "best_us", "nearest_rank", "steal_percent", "steal_ticks"]
 

@@ -70,7 +70,7 @@ def _pong(connect: str, lowlatency: bool, via: str, direct: bool, index: int = 0
     cfg = BusConfig(mode="peer", connect=(connect,), lowlatency=lowlatency)
     pong_key, ready_key = f"{PONG_KEY}/{index}", f"{READY_KEY}/{index}"
     if via == "bus":
-        from marble.runtime.zenoh_bus import open_bus
+        from marble.runtime import open_bus
 
         bus = open_bus(cfg)
         try:
@@ -117,7 +117,7 @@ class _PingSide:
         self._t_done = 0
         self._alive: set[str] = set()
         if via == "bus":
-            from marble.runtime.zenoh_bus import open_bus
+            from marble.runtime import open_bus
 
             self._bus = open_bus(cfg)
             self._bus.subscribe(f"{PONG_KEY}/*", lambda _s: self._on_pong())

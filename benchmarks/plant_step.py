@@ -17,7 +17,7 @@ from collections.abc import Callable
 import numpy as np
 
 from marble.core.arm import gravity_effort
-from services.plant.model import ArmPlant, WallSpec
+from marble.services.plant.model import ArmPlant, WallSpec
 
 WALL_X_M = 0.8
 

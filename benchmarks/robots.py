@@ -31,7 +31,7 @@ from marble.runtime.config import not_listening  # noqa: E402
 def start_router(port: int, log: Path, timeout_s: float = 30.0) -> subprocess.Popen[bytes]:
     """The one router of the network, listening once a TCP connection to it opens."""
     with log.open("wb") as out:
-        proc = subprocess.Popen([str(ROOT / ".venv/bin/python"), "-m", "services.router", "--listen",
+        proc = subprocess.Popen([str(ROOT / ".venv/bin/python"), "-m", "marble.services.router", "--listen",
                                  f"tcp/127.0.0.1:{port}"], cwd=ROOT, stdout=out, stderr=subprocess.STDOUT)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and proc.poll() is None:

@@ -11,14 +11,14 @@ ARG BASE_IMAGE=python:3.11-slim
 # --- build: the dependency list and marble's wheel -------------------------------------------------------
 FROM ${BASE_IMAGE} AS build
 ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
-RUN python3 -m venv /opt/buildenv && /opt/buildenv/bin/pip install --quiet "setuptools>=69" wheel
+RUN python3 -m venv /opt/buildenv && /opt/buildenv/bin/pip install --quiet "setuptools>=77" wheel
 WORKDIR /src
 COPY pyproject.toml README.md ./
 # Only the runtime dependencies (no test tools), as a requirements file: its content is what later layers key on.
 RUN python3 -c "import tomllib; d = tomllib.load(open('pyproject.toml', 'rb')); \
 print('\n'.join(d['project']['dependencies']))" > /requirements.txt
+COPY LICENSE ./
 COPY marble ./marble
-COPY services ./services
 RUN /opt/buildenv/bin/pip wheel --quiet --no-deps --no-build-isolation --wheel-dir /wheels .
 
 # --- runtime ----------------------------------------------------------------------------------------------

@@ -2,6 +2,6 @@
 
 import sys
 
-from marble.cli import main
+from marble.tools.cli import main
 
 sys.exit(main())

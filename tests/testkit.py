@@ -14,7 +14,7 @@ from marble.messages import types as T
 from marble.messages.codec import Decoder
 from marble.runtime.memory import MemoryNetwork
 from marble.runtime.service import CommonConfig, ServiceShell
-from services.supervisor import Supervisor, SupervisorConfig
+from marble.services.supervisor import Supervisor, SupervisorConfig
 
 
 def eventually(condition: Callable[[], bool], timeout_s: float, step_s: float = 0.02) -> bool:

@@ -108,3 +108,64 @@ def gravity_effort(q: Vec, axis: int, arm: ArmParams) -> float:
     if axis == 1:
         return g * math.cos(phi) * (arm.boom_mass_kg * arm.boom_com_m + arm.slide_mass_kg * r)
     return g * math.sin(phi) * arm.slide_mass_kg
+
+
+# --- the energy bound, v_max = sqrt(2 (T(q, qd) + phi(x) - phi_min) / m_min), for one state -------------------
+
+
+def kinetic_energy(q: Vec, qd: Vec, arm: ArmParams) -> float:
+    """``T = qd^T M(q) qd / 2`` (J): equals :func:`marble.core.arm.kinetic_energy`.
+
+    The boom and the slide turn with ``omega = theta' z + phi' a``, which is ``(sin phi, cos phi, 0) theta' +
+    (0, 0, 1) phi'`` in the link-1 frame; their centres move on the boom at ``c1`` and ``r``.
+    """
+    _, phi, r = q
+    td, pd, rd = qd
+    c, s = math.cos(phi), math.sin(phi)
+    b, sl = arm.boom_inertia_com_kgm2, arm.slide_inertia_com_kgm2
+    m1c2 = arm.boom_mass_kg * arm.boom_com_m**2
+    m2r2 = arm.slide_mass_kg * r * r
+    t2 = td * td
+    spin = (b[0] + sl[0]) * s * s + (b[1] + sl[1]) * c * c
+    return 0.5 * (arm.turret_izz_kgm2 * t2 + (m1c2 + m2r2) * (c * c * t2 + pd * pd) + spin * t2
+                  + (b[2] + sl[2]) * pd * pd + arm.slide_mass_kg * rd * rd)
+
+
+def potential(pf: PointField, x: Vec) -> float:
+    """``phi_total(x)`` (J): equals :func:`marble.core.fields.potential` at one point."""
+    if pf.n_components >= VECTOR_THRESHOLD:
+        assert pf.vector is not None, "a PointField with many components carries its vectorised field"
+        return float(fields.potential(pf.vector, x))  # type: ignore[arg-type]
+    px, py, pz = x
+    phi = -(pf.uniform[0] * px + pf.uniform[1] * py + pf.uniform[2] * pz)
+    for km, (x0, y0, z0) in pf.springs:
+        ex, ey, ez = px - x0, py - y0, pz - z0
+        phi += 0.5 * (ex * (km[0] * ex + km[1] * ey + km[2] * ez) + ey * (km[3] * ex + km[4] * ey + km[5] * ez)
+                      + ez * (km[6] * ex + km[7] * ey + km[8] * ez))
+    for cx, cy, cz, k, fm in pf.valleys:
+        d2 = (px - cx) ** 2 + (py - cy) ** 2 + (pz - cz) ** 2
+        phi += (fm * fm / k) * (math.sqrt(1.0 + d2 * (k / fm) ** 2) - 1.0)
+    for cx, cy, cz, h, r2 in pf.hills:
+        u = 1.0 - ((px - cx) ** 2 + (py - cy) ** 2 + (pz - cz) ** 2) / r2
+        if u > 0.0:
+            phi += h * u * u * u
+    for nx, ny, nz, off, k in pf.walls:
+        pen = off - (nx * px + ny * py + nz * pz)
+        if pen > 0.0:
+            phi += 0.5 * k * pen * pen
+    return phi
+
+
+def potential_floor(pf: PointField, arm: ArmParams) -> float:
+    """A lower bound of ``phi_total`` over the ball that holds the workspace: equals
+    :func:`marble.core.fields.potential_lower_bound` (only the uniform component can go below zero)."""
+    fx, fy, fz = pf.uniform
+    return -(fz * arm.shoulder_height_m) - math.sqrt(fx * fx + fy * fy + fz * fz) * arm.q_max[2]
+
+
+def speed_bound(pf: PointField, q: Vec, qd: Vec, arm: ArmParams, m_min_kg: float) -> float:
+    """The top end-point speed (m/s) the field allows from the state ``(q, qd)``: equals
+    :func:`marble.core.energy.command_speed_bound`."""
+    x, _, _ = kinematics(q, qd, arm)
+    energy = kinetic_energy(q, qd, arm) + potential(pf, x) - potential_floor(pf, arm)
+    return math.sqrt(max(0.0, 2.0 * energy / m_min_kg))

@@ -25,11 +25,11 @@ from typing import Any
 
 import msgspec
 
-from marble.messages import generate
+from marble.messages import golden
 from marble.messages.codec import encode
 from marble.messages.validate import Envelope
 
-README = generate.REPO_SCHEMAS / "README.md"
+README = golden.REPO_SCHEMAS / "README.md"
 
 # Examples that are not golden vectors: what a minimal client sends, packed by a generic msgpack encoder
 # (whole numbers as integers, only the required keys, no "version": receivers default it to 1).
@@ -45,7 +45,7 @@ _BLOCK = re.compile(r"(<!-- generated: (?P<spec>[^>]*?) -->\n)(?P<body>.*?)(<!--
 def example_bytes(name: str) -> bytes:
     if name in EXAMPLES:
         return msgspec.msgpack.encode(EXAMPLES[name])
-    return encode(generate.golden_vectors()[name])
+    return encode(golden.golden_vectors()[name])
 
 
 # --- an annotating msgpack reader (the subset marble uses: no bin, no ext) -----------------------------------
@@ -174,12 +174,12 @@ def envelope_table() -> str:
 
 
 def keys_block() -> str:
-    table = generate.keys_table().splitlines()
+    table = golden.keys_table().splitlines()
     return "\n".join(table[table.index(next(ln for ln in table if ln.startswith("| key"))):])
 
 
 def _json(name: str) -> str:
-    value = EXAMPLES[name] if name in EXAMPLES else msgspec.to_builtins(generate.golden_vectors()[name])
+    value = EXAMPLES[name] if name in EXAMPLES else msgspec.to_builtins(golden.golden_vectors()[name])
     return msgspec.json.encode(value).decode()
 
 

@@ -9,10 +9,9 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from marble.messages.codec import JSON, MSGPACK
 from marble.runtime.bridge import AsyncSubscription, wait_liveliness
 from marble.runtime.bus import (
-    JSON,
-    MSGPACK,
     BoundedQueue,
     Bus,
     BusClosedError,
@@ -25,7 +24,7 @@ from marble.runtime.config import BusConfig, add_bus_arguments, bus_config_from_
 from marble.runtime.memory import MemoryBus, MemoryNetwork, key_expr_matches
 
 if TYPE_CHECKING:
-    from marble.runtime.zenoh_bus import ZenohBus
+    from marble.runtime.zenoh_bus import open_bus
 
 __all__ = [
     "JSON",
@@ -49,8 +48,10 @@ __all__ = [
 ]
 
 
-def open_bus(config: BusConfig) -> ZenohBus:
-    """Open a zenoh-backed `Bus` (see `marble.runtime.zenoh_bus.open_bus`)."""
-    from marble.runtime.zenoh_bus import open_bus as _open_bus
+def __getattr__(name: str) -> object:
+    """``open_bus`` (defined in `marble.runtime.zenoh_bus`) is imported on first use, with zenoh."""
+    if name == "open_bus":
+        from marble.runtime.zenoh_bus import open_bus
 
-    return _open_bus(config)
+        return open_bus
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -18,10 +18,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Generic, Protocol, TypeVar
 
-MSGPACK = "application/msgpack"
-JSON = "application/json"
+from marble.messages.codec import MSGPACK
 
-T = TypeVar("T")
+Item = TypeVar("Item")
 
 SampleCallback = Callable[["Sample"], None]
 LivelinessCallback = Callable[[str, bool], None]
@@ -110,7 +109,7 @@ class Bus(Protocol):
         ...
 
 
-class Latest(Generic[T]):
+class Latest(Generic[Item]):
     """Keep-latest slot: a writer (usually a bus callback) overwrites, a reader takes the newest.
 
     Use it as the callback itself: ``latest = Latest[Sample](); bus.subscribe(key, latest)``.
@@ -129,15 +128,15 @@ class Latest(Generic[T]):
 
     def __init__(self) -> None:
         self._cond = threading.Condition(threading.Lock())
-        self._value: T | None = None
+        self._value: Item | None = None
         self._pending = False
         self.received = 0
         self.overwritten = 0
 
-    def __call__(self, value: T) -> None:
+    def __call__(self, value: Item) -> None:
         self.put(value)
 
-    def put(self, value: T) -> None:
+    def put(self, value: Item) -> None:
         with self._cond:
             if self._pending:
                 self.overwritten += 1
@@ -146,27 +145,27 @@ class Latest(Generic[T]):
             self.received += 1
             self._cond.notify_all()
 
-    def get(self) -> T | None:
+    def get(self) -> Item | None:
         return self._value
 
-    def take(self) -> T | None:
+    def take(self) -> Item | None:
         with self._cond:
             return self._take_locked()
 
-    def wait(self, timeout_s: float) -> T | None:
+    def wait(self, timeout_s: float) -> Item | None:
         with self._cond:
             if not self._pending:
                 self._cond.wait_for(lambda: self._pending, timeout_s)
             return self._take_locked()
 
-    def _take_locked(self) -> T | None:
+    def _take_locked(self) -> Item | None:
         if not self._pending:
             return None
         self._pending = False
         return self._value
 
 
-class BoundedQueue(Generic[T]):
+class BoundedQueue(Generic[Item]):
     """Thread-safe FIFO of at most `maxsize` items that never blocks the writer: when full, the OLDEST item
     is dropped (and counted in `dropped`) to make room. For commands, where each one matters but a stuck
     consumer must not grow memory without bound.
@@ -180,17 +179,17 @@ class BoundedQueue(Generic[T]):
         if maxsize < 1:
             raise ValueError(f"maxsize must be >= 1, got {maxsize}")
         self.maxsize = maxsize
-        self._items: deque[T] = deque()
+        self._items: deque[Item] = deque()
         self._cond = threading.Condition(threading.Lock())
         self.dropped = 0
 
-    def __call__(self, item: T) -> None:
+    def __call__(self, item: Item) -> None:
         self.put(item)
 
     def __len__(self) -> int:
         return len(self._items)
 
-    def put(self, item: T) -> bool:
+    def put(self, item: Item) -> bool:
         """Append; returns False when the oldest item had to be dropped to make room."""
         with self._cond:
             kept_all = len(self._items) < self.maxsize
@@ -201,18 +200,18 @@ class BoundedQueue(Generic[T]):
             self._cond.notify()
             return kept_all
 
-    def get_nowait(self) -> T | None:
+    def get_nowait(self) -> Item | None:
         with self._cond:
             return self._items.popleft() if self._items else None
 
-    def get(self, timeout_s: float | None = None) -> T | None:
+    def get(self, timeout_s: float | None = None) -> Item | None:
         """Oldest item; blocks up to `timeout_s` (None: forever) and returns None on timeout."""
         with self._cond:
             if not self._items:
                 self._cond.wait_for(lambda: bool(self._items), timeout_s)
             return self._items.popleft() if self._items else None
 
-    def drain(self) -> list[T]:
+    def drain(self) -> list[Item]:
         """Everything queued, oldest first, leaving the queue empty."""
         with self._cond:
             items = list(self._items)

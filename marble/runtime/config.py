@@ -1,7 +1,7 @@
 """Typed bus configuration, its command-line arguments, and its rendering into a zenoh configuration.
 
 Topology (measured with eclipse-zenoh 1.10.2 on loopback, see `to_zenoh_json`): one router
-(`python -m services.router`) that every service connects to, services in `peer` mode with a listen endpoint
+(`python -m marble.services.router`) that every service connects to, services in `peer` mode with a listen endpoint
 of their own. The router introduces the peers to each other (gossip scouting) and they open direct links, so
 real-time traffic goes peer to peer and keeps flowing when the router dies or restarts.
 

@@ -131,12 +131,6 @@ def hold_cpu_wake_latency(device: str = CPU_LATENCY_DEVICE) -> str:
     return "CPU wake-up latency held at 0 us"
 
 
-def open_bus(config: BusConfig) -> Bus:
-    from marble.runtime.zenoh_bus import open_bus as open_zenoh_bus
-
-    return open_zenoh_bus(config)
-
-
 class ServiceShell:
     """Owns the bus of one service process and the things every service publishes."""
 
@@ -153,8 +147,12 @@ class ServiceShell:
                 self.scheduling += f", pinned to CPU {','.join(map(str, common.cpus))}"
             except OSError as exc:
                 self.scheduling += f", not pinned ({exc})"
-        self.bus = bus if bus is not None else open_bus(common.bus)
         self._owns_bus = bus is None
+        if bus is None:
+            from marble.runtime import open_bus  # zenoh, only when no bus is handed in
+
+            bus = open_bus(common.bus)
+        self.bus = bus
         error_pub = self.bus.publisher(keys.error(self.robot))
         self.boundary = Boundary(name, error_pub.put)
         self._health_pub = self.bus.publisher(keys.health(self.robot, name))

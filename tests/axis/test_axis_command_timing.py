@@ -16,8 +16,8 @@ from marble.messages.codec import encode
 from marble.runtime.bus import Sample
 from marble.runtime.memory import MemoryNetwork
 from marble.runtime.service import CommonConfig, ServiceShell
-from services.axis import ALIGN_FLOWING_S, ALIGN_WAIT_S, AxisConfig, AxisWorker
-from services.supervisor.policy import PolicyParams, reach_command
+from marble.services.axis import ALIGN_FLOWING_S, ALIGN_WAIT_S, AxisConfig, AxisWorker
+from marble.services.supervisor.policy import PolicyParams, reach_command
 
 Q, QD = (0.2, 0.35, 0.65), (0.0, 0.0, 0.0)
 MSGPACK = "application/msgpack"

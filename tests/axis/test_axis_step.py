@@ -7,7 +7,7 @@ import numpy as np
 from marble.core import arm as A
 from marble.core import fields as F
 from marble.messages import types as T
-from services.axis.step import AxisParams, compile_command, step
+from marble.services.axis.step import AxisParams, compile_command, step
 
 Q = (0.2, 0.35, 0.65)
 QD = (0.1, -0.2, 0.05)

@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from marble.cli import main
+from marble.tools.cli import main
 
 
 def run(capsys, *argv):
@@ -46,6 +46,6 @@ def test_static_rules_print_z(capsys):
     (["impedance", "static", "--admittance", "1", "--task", "juggle"], "juggle"),
 ])
 def test_bad_arguments_exit_2_with_a_message_naming_the_problem(argv, needle):
-    proc = subprocess.run([sys.executable, "-m", "marble.cli", *argv], capture_output=True, text=True, timeout=60)
+    proc = subprocess.run([sys.executable, "-m", "marble.tools.cli", *argv], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2, proc
     assert needle in proc.stderr, proc.stderr

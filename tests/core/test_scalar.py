@@ -1,10 +1,12 @@
 """The scalar hot path computes exactly what the vectorised reference computes."""
 
+import math
+
 import numpy as np
 
 from marble.core import arm as A
+from marble.core import energy, scalar
 from marble.core import fields as F
-from marble.core import scalar
 
 RNG = np.random.default_rng(5)
 
@@ -38,3 +40,18 @@ def test_scalar_kinematics_equal_the_arm_model():
         np.testing.assert_allclose(np.column_stack(jac), A.jacobian(q), atol=1e-14)
         for i in range(3):
             assert abs(scalar.gravity_effort(tuple(q), i, arm) - A.gravity_effort(q, arm)[i]) < 1e-12
+
+
+def test_scalar_energy_bound_equals_the_numpy_reference_over_the_joint_range():
+    arm = A.ArmParams()
+    m_min = A.min_end_point_mass(arm)
+    for n_hills in (0, 3, 40):
+        f = mixed_field(n_hills)
+        pf = scalar.PointField.of(f)
+        for _ in range(100):
+            q, qd = RNG.uniform(arm.q_min, arm.q_max), RNG.normal(0.0, 1.0, 3)
+            ref = energy.command_speed_bound(f, q, qd, arm, m_min)
+            got = scalar.speed_bound(pf, tuple(q), tuple(qd), arm, m_min)  # type: ignore[arg-type]
+            assert math.isclose(got, ref, rel_tol=1e-9, abs_tol=1e-12), f"bound {got} != reference {ref} at {q}"
+            assert math.isclose(scalar.kinetic_energy(tuple(q), tuple(qd), arm),  # type: ignore[arg-type]
+                                A.kinetic_energy(q, qd, arm), rel_tol=1e-9, abs_tol=1e-12), "T(q, qd)"

@@ -86,7 +86,7 @@ def invader_recording(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Reco
     """The dashboard is started on its own first (a peer opens before the router exists and joins it), so it
     records the run from its first period whatever order `marble up` starts its children in; then it is given
     time to work off any backlog, and stopped."""
-    from marble.runtime.zenoh_bus import open_bus
+    from marble.runtime import open_bus
 
     tmp = tmp_path_factory.mktemp("recording")
     router = f"tcp/127.0.0.1:{free_port()}"
@@ -97,12 +97,13 @@ def invader_recording(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Reco
     subs = [*_subscribe(bus, captured), _dashboard_health(bus, health)]
     dash_log = open(tmp / "logs" / "dashboard-standalone.log", "w")  # noqa: SIM115 (closed below)
     dashboard = subprocess.Popen(
-        [sys.executable, "-m", "services.dashboard", "--no-web", "--efforts", "--rrd", str(rrd), "--robot", ROBOT,
+        [sys.executable, "-m", "marble.services.dashboard", "--no-web", "--efforts", "--rrd", str(rrd),
+         "--robot", ROBOT,
          "--connect", router], stdout=dash_log, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         _wait(lambda: " ready" in (tmp / "logs" / "dashboard-standalone.log").read_text(), 30, "dashboard ready")
         proc = subprocess.run(
-            [sys.executable, "-c", "import sys; from marble.cli import main; sys.exit(main())", "up",
+            [sys.executable, "-m", "marble", "up",
              "--no-dashboard", "--duration", str(DURATION_S), "--scenario", "invaders",
              "--quiet", "--router", router, "--robot", ROBOT, "--log-dir", str(tmp / "logs")],
             capture_output=True, text=True, timeout=100,

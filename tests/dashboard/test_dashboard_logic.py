@@ -13,8 +13,8 @@ from marble.messages import types as T
 from marble.messages.boundary import Boundary
 from marble.messages.codec import encode
 from marble.runtime.bus import Sample
-from services.dashboard import frames
-from services.dashboard.logic import ARM_PERIOD_S, FIELD_PERIOD_S, SCALAR_EVERY, DashboardLogic
+from marble.services.dashboard import frames
+from marble.services.dashboard.logic import ARM_PERIOD_S, FIELD_PERIOD_S, SCALAR_EVERY, DashboardLogic
 
 
 def test_arm_points_end_at_the_forward_kinematics_and_start_at_the_shoulder():

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from marble.core.arm import forward_kinematics
-from services.dashboard.recorder import E, entity_paths, read_rows
+from marble.services.dashboard.recorder import E, entity_paths, read_rows
 
 pytestmark = pytest.mark.integration
 

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from marble import figures
-from marble.cli import main
+from marble.tools.cli import main
+from marble.tools.plots import paper as figures
 
 
 def png_variance(path) -> float:

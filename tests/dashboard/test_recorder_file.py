@@ -10,8 +10,8 @@ from marble.messages import types as T
 from marble.messages.boundary import Boundary
 from marble.messages.codec import encode
 from marble.runtime.bus import Sample
-from services.dashboard import recorder
-from services.dashboard.logic import DashboardLogic, subscriptions
+from marble.services.dashboard import recorder
+from marble.services.dashboard.logic import DashboardLogic, subscriptions
 
 
 @pytest.fixture

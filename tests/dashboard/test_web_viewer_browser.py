@@ -127,7 +127,7 @@ def live_dashboard(tmp_path):  # type: ignore[no-untyped-def]
     logs = tmp_path / "logs"
     env = {**os.environ, "MARBLE_WEB_PORT": str(free_port()), "MARBLE_GRPC_PORT": str(free_port())}
     up = subprocess.Popen(
-        [sys.executable, "-c", "import sys; from marble.cli import main; sys.exit(main())", "up", "--duration", "90",
+        [sys.executable, "-m", "marble", "up", "--duration", "90",
          "--rate", "250", "--scenario", "invaders", "--quiet", "--router", f"tcp/127.0.0.1:{free_port()}",
          "--robot", "browsertest", "--log-dir", str(logs)],
         stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=env, start_new_session=True)

@@ -16,7 +16,7 @@ import psutil
 import pytest
 
 from marble.runtime.config import free_port
-from services.dashboard.webview import ViewerServer
+from marble.services.dashboard.webview import ViewerServer
 
 FILES = {"/index.html": b'<html><link href="https://fonts.googleapis.com/css" rel="stylesheet">viewer</html>',
          "/re_viewer.js": b"js", "/re_viewer_bg.wasm": b"\0asm" + bytes(1000)}
@@ -76,7 +76,8 @@ def test_copy_gives_up_with_a_clear_error_when_rerun_s_server_never_answers():
 @pytest.mark.timeout(90)
 def test_the_running_dashboard_listens_only_on_loopback_and_serves_the_real_viewer(tmp_path):
     web = free_port()
-    proc = subprocess.Popen([sys.executable, "-u", "-m", "services.dashboard", "--robot", "webviewtest", "--web-port",
+    proc = subprocess.Popen([sys.executable, "-u", "-m", "marble.services.dashboard", "--robot", "webviewtest",
+                             "--web-port",
                              str(web), "--grpc-port", str(free_port()), "--connect", f"tcp/127.0.0.1:{free_port()}"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
     try:

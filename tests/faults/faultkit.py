@@ -99,7 +99,7 @@ class Services:
         self.exited: list[tuple[str, int]] = []  # (name, code) of every process stopped or replaced
 
     def start(self, name: str, module: str, *args: str, ready: bool = True) -> Proc:
-        bus = ["--listen", self.endpoint] if module == "services.router" else ["--connect", self.endpoint,
+        bus = ["--listen", self.endpoint] if module == "marble.services.router" else ["--connect", self.endpoint,
                                                                                  "--robot", self.robot]
         old = self.procs.get(name)
         if old is not None and old.proc.poll() is not None:
@@ -114,18 +114,19 @@ class Services:
              perception: bool = True, supervisor_args: tuple[str, ...] | None = ("--scenario", "soak")) -> None:
         """The whole loop in marble up's order: router, supervisor, axes, perception, plant. The plant and the
         axes ask for SCHED_FIFO as marble up does (they fall back to normal scheduling without the right)."""
-        self.start("router", "services.router")
+        self.start("router", "marble.services.router")
         started = []
         if supervisor_args is not None:
-            started.append(self.start("supervisor", "services.supervisor", *supervisor_args, "--quiet", ready=False))
+            started.append(self.start("supervisor", "marble.services.supervisor", *supervisor_args, "--quiet",
+                                      ready=False))
         for i in range(3):
-            started.append(self.start(f"axis{i}", "services.axis", "--axis", str(i), *RT,
+            started.append(self.start(f"axis{i}", "marble.services.axis", "--axis", str(i), *RT,
                                       *(axis_args or {}).get(i, ()), ready=False))
         if perception:
-            started.append(self.start("perception", "services.perception", "--scenario", "soak", ready=False))
+            started.append(self.start("perception", "marble.services.perception", "--scenario", "soak", ready=False))
         for p in started:  # started together (each takes seconds to import on a busy machine), ready before the plant
             p.wait_ready()
-        self.start("plant", "services.plant", "--rate", str(RATE_HZ), *RT, *plant_args)
+        self.start("plant", "marble.services.plant", "--rate", str(RATE_HZ), *RT, *plant_args)
 
     def kill(self, name: str, sig: int = signal.SIGKILL) -> float:
         p = self.procs[name]
@@ -172,7 +173,7 @@ class MarbleUp:
 
     def child(self, name: str) -> psutil.Process:
         """The live child process serving ``name`` (router, plant, perception, axis0..2)."""
-        module = "services.axis" if name.startswith("axis") else f"services.{name}"
+        module = "marble.services.axis" if name.startswith("axis") else f"services.{name}"
         for p in psutil.Process(self.proc.pid).children(recursive=True):
             with contextlib.suppress(psutil.Error):
                 cmd = p.cmdline()

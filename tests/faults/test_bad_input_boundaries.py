@@ -13,19 +13,19 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from marble.core import arm
-from marble.messages import generate, keys
+from marble.messages import golden, keys
 from marble.messages import types as T
 from marble.messages.boundary import Boundary, ErrorTally, HotDecoder
 from marble.messages.codec import JSON, MSGPACK, Decoder, encode, encode_json
 from marble.runtime.bus import Sample
 from marble.runtime.memory import MemoryNetwork
 from marble.runtime.service import CommonConfig, ServiceShell
-from services.axis import AxisConfig, AxisWorker
-from services.plant.deadline import DeadlineMonitor
-from services.plant.service import EffortGather
-from services.supervisor.monitor import Monitor
+from marble.services.axis import AxisConfig, AxisWorker
+from marble.services.plant.deadline import DeadlineMonitor
+from marble.services.plant.service import EffortGather
+from marble.services.supervisor.monitor import Monitor
 
-GOLDEN = generate.golden_vectors()
+GOLDEN = golden.golden_vectors()
 
 
 class Reports:

@@ -155,7 +155,7 @@ def test_killed_supervisor_leaves_the_axes_holding_and_a_new_one_resumes_motion(
         assert all(sys_.procs[n].proc.poll() is None for n in ("plant", "axis0", "axis1", "axis2")), \
             "the loop itself never stopped"
         wall_start = time.time()
-        sys_.start("supervisor", "services.supervisor", "--scenario", "soak", "--quiet")
+        sys_.start("supervisor", "marble.services.supervisor", "--scenario", "soak", "--quiet")
         assert eventually(lambda: states.first_stamped_after(wall_start, lambda s: s.cmd_seq >= 0) is not None,
                           20.0), "the new supervisor's commands are in force"
         resumed = states.first_stamped_after(wall_start, lambda s: s.cmd_seq >= 0).stamp_s - wall_start
@@ -192,7 +192,7 @@ def test_router_killed_and_started_again_every_service_reconnects_without_restar
         for axis in range(3):
             assert sum(e.axis == axis for e in efforts.since(t_kill)) > RATE_HZ, f"axis{axis} kept answering"
         t_restart = time.monotonic()
-        sys_.start("router", "services.router")
+        sys_.start("router", "marble.services.router")
         with tap(sys_.endpoint) as fresh:  # a session that only knows the new router
             assert eventually(lambda: {k for k, a in fresh.alive.items() if a} >= SERVICES, 15.0), \
                 f"every service reconnected to the new router: {fresh.alive}"

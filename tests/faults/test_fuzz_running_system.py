@@ -44,6 +44,7 @@ from hypothesis import strategies as st
 
 from marble.core import arm
 from marble.core import scalar as core_scalar
+from marble.core.scalar import speed_bound
 from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.boundary import Boundary, HotDecoder
@@ -58,7 +59,6 @@ from marble.messages.validate import (
     check_task,
     speed_limit,
 )
-from services.axis.envelope import speed_bound
 
 pytestmark = pytest.mark.integration
 

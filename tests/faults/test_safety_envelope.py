@@ -15,17 +15,17 @@ import pytest
 from testkit import SupervisorOnBus
 from testkit import arm_state as state
 
-from marble.core import arm, energy, scalar
-from marble.messages import generate, keys
+from marble.core import arm, scalar
+from marble.messages import keys
 from marble.messages import types as T
 from marble.messages import validate as V
 from marble.messages.codec import Decoder, encode
 from marble.messages.convert import to_field
 from marble.runtime.memory import MemoryNetwork
 from marble.runtime.service import CommonConfig, ServiceShell
-from services.axis import AxisConfig, AxisWorker
-from services.axis import envelope as E
-from services.axis.step import AxisOutput, AxisParams
+from marble.services.axis import AxisConfig, AxisWorker
+from marble.services.axis import envelope as E
+from marble.services.axis.step import AxisOutput, AxisParams
 
 ARM = arm.ArmParams()
 Q0 = (0.0, 0.3, 0.6)
@@ -38,28 +38,6 @@ def command(seq: int, stamp_s: float, **over: object) -> T.ImpedanceCommand:
                 fields=[T.Valley(centre=(0.55, 0.1, 0.7), k=300.0, fmax=15.0)])
     base.update(over)
     return T.ImpedanceCommand(**base)  # type: ignore[arg-type]
-
-
-# --- the energy bound, in plain floats on the axis ------------------------------------------------------------
-
-
-def test_scalar_energy_bound_equals_the_numpy_reference_over_the_joint_range():
-    rng = np.random.default_rng(7)
-    golden = generate.golden_vectors()["impedance_command"]
-    assert isinstance(golden, T.ImpedanceCommand)
-    stiff = msgspec.structs.replace(golden, stiffness=((100.0, 10.0, 0.0), (10.0, 200.0, 0.0), (0.0, 0.0, 50.0)),
-                                    fields=[*golden.fields, T.Uniform(force=(3.0, -4.0, 20.0))])
-    m_min = arm.min_end_point_mass(ARM)
-    for cmd in (golden, stiff):
-        f = to_field(cmd)
-        pf = scalar.PointField.of(f)
-        for _ in range(100):
-            q, qd = rng.uniform(ARM.q_min, ARM.q_max), rng.normal(0.0, 1.0, 3)
-            ref = energy.command_speed_bound(f, q, qd, ARM, m_min)
-            got = E.speed_bound(pf, tuple(q), tuple(qd), ARM, m_min)  # type: ignore[arg-type]
-            assert math.isclose(got, ref, rel_tol=1e-9, abs_tol=1e-12), f"bound {got} != reference {ref} at {q}"
-            assert math.isclose(E.kinetic_energy(tuple(q), tuple(qd), ARM),  # type: ignore[arg-type]
-                                arm.kinetic_energy(q, qd, ARM), rel_tol=1e-9, abs_tol=1e-12)
 
 
 def test_speed_bound_check_refuses_a_command_whose_potential_allows_more_than_the_limit():
@@ -188,7 +166,7 @@ def test_axis_refuses_a_command_whose_energy_bound_exceeds_the_speed_limit_and_k
         assert a.efforts[-1].cmd_seq == 7 and not a.efforts[-1].holding, "a gentle reach is put in force"
         # a 250 N uniform pull: phi(x) - phi_min = 250 N x (1 m - 0.57 m) = 107 J, so |v| could reach 8.4 m/s
         steep = command(8, time.time(), fields=[T.Uniform(force=(250.0, 0.0, 0.0))])
-        bound = E.speed_bound(scalar.PointField.of(to_field(steep)), Q0, (0.0, 0.0, 0.0), ARM,
+        bound = scalar.speed_bound(scalar.PointField.of(to_field(steep)), Q0, (0.0, 0.0, 0.0), ARM,
                               arm.min_end_point_mass(ARM))
         assert bound > 8.0
         a.cmd.put(encode(steep))

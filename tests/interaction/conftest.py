@@ -1,5 +1,5 @@
 """The real loop for interaction tests: router + three axis workers as processes on a free port (a plant per
-run), from :class:`marble.experiment.Loop`; every process is stopped when the test ends."""
+run), from :class:`marble.tools.experiment.Loop`; every process is stopped when the test ends."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from collections.abc import Callable, Iterator
 
 import pytest
 
-from marble.experiment import Loop
+from marble.tools.experiment import Loop
 
 
 @pytest.fixture

@@ -3,8 +3,8 @@ kept while sliding along the wall, and smaller with a smaller stiffness (Z = p Y
 
 import pytest
 
-from marble.cmd_experiment import contact_checks
-from marble.experiment import ContactSetup, run_contact
+from marble.tools.experiment import ContactSetup, run_contact
+from marble.tools.experiment.command import contact_checks
 
 pytestmark = pytest.mark.integration
 

@@ -34,7 +34,7 @@ def test_a_hold_task_commands_and_reports_the_optimal_impedance_per_eigen_axis(s
     dec = msgspec.msgpack.Decoder(T.ImpedanceCommand)
     loop.bus.subscribe(keys.impedance(loop.robot), lambda s: commands.append(dec.decode(s.payload)))
     loop.start_plant("--q0=0.3,0.2,0.6")
-    loop.start_service("supervisor", "services.supervisor", "--clock", "lockstep", "--quiet")
+    loop.start_service("supervisor", "marble.services.supervisor", "--clock", "lockstep", "--quiet")
     target = tuple(float(c) for c in arm.forward_kinematics(np.array([0.3, 0.25, 0.55])))
     task = T.TaskCommand(seq=7, stamp_s=time.time(), kind="hold", target=target, force_tol_n=FTOL,
                          position_tol_m=XTOL)

@@ -5,7 +5,7 @@ import math
 
 import pytest
 
-from marble.experiment import OptimalSetup, loop_bias, run_point
+from marble.tools.experiment import OptimalSetup, loop_bias, run_point
 
 pytestmark = pytest.mark.integration
 

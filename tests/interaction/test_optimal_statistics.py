@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from marble.core import arm, impedance
-from marble.experiment import (
+from marble.tools.experiment import (
     OptimalReport,
     OptimalSetup,
     PointResult,

@@ -11,8 +11,8 @@ from conftest import ROOT
 from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.codec import encode
+from marble.runtime import open_bus
 from marble.runtime.config import BusConfig, free_port
-from marble.runtime.zenoh_bus import open_bus
 
 pytestmark = pytest.mark.integration
 
@@ -36,12 +36,12 @@ def wait_ready(proc: subprocess.Popen, timeout: float = 30.0) -> None:
 def test_expired_command_makes_the_axes_hold_and_a_new_command_resumes_motion():
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    procs = [start("services.router", "--listen", endpoint)]
+    procs = [start("marble.services.router", "--listen", endpoint)]
     try:
         wait_ready(procs[0])
         for axis in range(3):
-            procs.append(start("services.axis", "--axis", str(axis), "--connect", endpoint))
-        procs.append(start("services.plant", "--connect", endpoint))
+            procs.append(start("marble.services.axis", "--axis", str(axis), "--connect", endpoint))
+        procs.append(start("marble.services.plant", "--connect", endpoint))
         for p in procs[1:]:
             wait_ready(p)
         bus = open_bus(BusConfig(connect=(endpoint,)))

@@ -40,8 +40,8 @@ def signal_axis_mid_run(axis: int, sig: int):
         while time.monotonic() < deadline:
             kids = psutil.Process(proc.pid).children(recursive=True)
             cmds = [(k, k.cmdline()) for k in kids]
-            target = [k for k, c in cmds if "services.axis" in c and c[c.index("--axis") + 1] == str(axis)]
-            if target and any("services.plant" in c for _, c in cmds):
+            target = [k for k, c in cmds if "marble.services.axis" in c and c[c.index("--axis") + 1] == str(axis)]
+            if target and any("marble.services.plant" in c for _, c in cmds):
                 time.sleep(4.0)  # mid-run
                 target[0].send_signal(sig)
                 return

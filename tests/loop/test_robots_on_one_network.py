@@ -12,9 +12,8 @@ from pathlib import Path
 import pytest
 
 from marble.messages import keys
-from marble.runtime import BusConfig
+from marble.runtime import BusConfig, open_bus
 from marble.runtime.config import free_port
-from marble.runtime.zenoh_bus import open_bus
 
 pytestmark = pytest.mark.integration
 

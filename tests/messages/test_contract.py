@@ -8,27 +8,27 @@ import msgpack
 import msgspec
 import pytest
 
-from marble.messages import generate
+from marble.messages import generate, golden
 from marble.messages import types as T
 from marble.messages import validate as V
 from marble.messages.boundary import Boundary
 from marble.messages.codec import JSON, Decoder, encode
 
 SCHEMAS = Path(__file__).resolve().parents[2] / "schemas"
-TYPES = {generate.snake(t.__name__): t for t in T.ALL_MESSAGES}
+TYPES = {golden.snake(t.__name__): t for t in T.ALL_MESSAGES}
 
 
 def test_generated_schema_files_are_up_to_date():
     assert generate.stale(SCHEMAS) == [], "schemas/ is stale: run `marble schemas generate` and commit"
 
 
-@pytest.mark.parametrize("name", sorted(generate.golden_vectors()))
+@pytest.mark.parametrize("name", sorted(golden.golden_vectors()))
 def test_golden_vector_bytes_from_a_generic_msgpack_encoder_decode_to_the_same_message(name):
     as_json = json.loads((SCHEMAS / "vectors" / f"{name}.json").read_text())
     generic_bytes = msgpack.packb(as_json, use_bin_type=True)  # what any language's msgpack library makes
     ours = (SCHEMAS / "vectors" / f"{name}.msgpack").read_bytes()
     decoder = Decoder(TYPES[name])
-    assert decoder.decode(generic_bytes) == decoder.decode(ours) == generate.golden_vectors()[name]
+    assert decoder.decode(generic_bytes) == decoder.decode(ours) == golden.golden_vectors()[name]
     assert decoder.decode(json.dumps(as_json).encode(), JSON) == decoder.decode(ours), "JSON decodes the same"
     assert msgpack.unpackb(ours, raw=False) == as_json, "our bytes are plain msgpack a generic decoder reads"
 
@@ -44,7 +44,7 @@ def test_other_encoders_choices_are_accepted_float32_ints_and_key_order():
 
 
 def cmd_dict(**overrides):
-    d = msgspec.to_builtins(generate.golden_vectors()["impedance_command"])
+    d = msgspec.to_builtins(golden.golden_vectors()["impedance_command"])
     d.update(overrides)
     return d
 
@@ -74,7 +74,7 @@ def test_bad_impedance_commands_are_rejected_with_a_reason(overrides, reason):
         decoder.decode(msgpack.packb(cmd_dict(**overrides)))
 
 
-@pytest.mark.parametrize("payload", [b"", b"\xc1", encode(generate.golden_vectors()["plant_state"])[:-3],
+@pytest.mark.parametrize("payload", [b"", b"\xc1", encode(golden.golden_vectors()["plant_state"])[:-3],
                                      b"\x93\x01\x02\x03", b"{not json"])
 def test_undecodable_bytes_are_rejected_not_raised(payload):
     with pytest.raises(V.Rejected, match="PlantState"):
@@ -85,7 +85,7 @@ def test_boundary_counts_reports_and_drops_bad_messages():
     reports = []
     b = Boundary("axis0", reports.append, clock=lambda: 5.0)
     dec = Decoder(T.ImpedanceCommand)
-    good = encode(generate.golden_vectors()["impedance_command"])
+    good = encode(golden.golden_vectors()["impedance_command"])
     assert b.decode(dec, "k", good, "application/msgpack") is not None
     assert b.decode(dec, "k", msgpack.packb(cmd_dict(ttl_s=-1.0)), "application/msgpack") is None
     assert b.decode(dec, "k", b"garbage", "application/msgpack") is None
@@ -96,7 +96,7 @@ def test_boundary_counts_reports_and_drops_bad_messages():
 
 
 def test_task_semantics_need_the_tolerances_of_their_kind():
-    base = msgspec.to_builtins(generate.golden_vectors()["task_command"])
+    base = msgspec.to_builtins(golden.golden_vectors()["task_command"])
     dec = Decoder(T.TaskCommand, V.check_task)
     assert dec.decode(msgpack.packb(base)).kind == "hold"
     with pytest.raises(V.Rejected, match="force_tol_n"):

@@ -1,6 +1,6 @@
 """Deadline monitoring: a missing effort is reused once, then the axis is braked; latencies are reported."""
 
-from services.plant.deadline import DeadlineMonitor
+from marble.services.plant.deadline import DeadlineMonitor
 
 
 def test_a_missing_effort_is_reused_once_then_the_axis_is_braked_until_it_answers():
@@ -49,7 +49,7 @@ def test_window_percentiles_equal_numpys_and_incomplete_cycles_are_left_out():
 def test_total_percentiles_equal_those_of_the_full_histogram():
     import numpy as np
 
-    from services.plant.deadline import BIN_US
+    from marble.services.plant.deadline import BIN_US
 
     rng = np.random.default_rng(5)
     m = DeadlineMonitor()

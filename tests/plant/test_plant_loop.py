@@ -12,7 +12,7 @@ from marble.messages import types as T
 from marble.messages.codec import encode
 from marble.runtime.memory import MemoryNetwork
 from marble.runtime.service import CommonConfig, ServiceShell
-from services.plant.service import PlantConfig, PlantLoop
+from marble.services.plant.service import PlantConfig, PlantLoop
 
 
 def run_plant(clock: str, answering_axes: tuple[int, ...], duration_s: float = 0.3, tau: float = 0.0,

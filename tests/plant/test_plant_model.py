@@ -16,7 +16,7 @@ from marble.core.arm import (
     kinetic_energy,
     mass_matrix,
 )
-from services.plant.model import ArmPlant, WallSpec
+from marble.services.plant.model import ArmPlant, WallSpec
 
 NO_GRAVITY = ArmParams(gravity_mps2=0.0)
 # Unequal principal inertias and a moved shoulder/COM, so that a swapped axis or frame would show in M(q).

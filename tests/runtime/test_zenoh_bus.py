@@ -1,4 +1,4 @@
-"""ZenohBus on real zenoh sessions over loopback: a router process (`python -m services.router`), peers in
+"""ZenohBus on real zenoh sessions over loopback: a router process (`python -m marble.services.router`), peers in
 this process and in child processes, multicast scouting off everywhere."""
 
 from __future__ import annotations
@@ -81,7 +81,7 @@ class Child:
 
 
 def start_router(endpoint: str, lowlatency: bool = False) -> Child:
-    router = Child(["-m", "services.router", "--listen", endpoint, *(["--lowlatency"] if lowlatency else [])])
+    router = Child(["-m", "marble.services.router", "--listen", endpoint, *(["--lowlatency"] if lowlatency else [])])
     router.wait_line(f"router ready on {endpoint}")
     return router
 

@@ -78,9 +78,10 @@ def test_with_mutual_tls_only_the_supervisor_role_commands_the_axis(pki: tuple[P
     port = free_port()
     router = f"tls/127.0.0.1:{port}"
     services = [
-        ("services.router", ["--listen", router, *tls_args(good, "router")]),
-        ("services.plant", ["--connect", router, "--rate", "200", *tls_args(good, "plant")]),
-        *[("services.axis", ["--axis", str(i), "--connect", router, *tls_args(good, f"axis{i}")]) for i in range(3)],
+        ("marble.services.router", ["--listen", router, *tls_args(good, "router")]),
+        ("marble.services.plant", ["--connect", router, "--rate", "200", *tls_args(good, "plant")]),
+        *[("marble.services.axis", ["--axis", str(i), "--connect", router, *tls_args(good, f"axis{i}")])
+          for i in range(3)],
     ]
 
     def member(role: str, mode: Mode = "peer", acl: bool = True) -> ZenohBus:
@@ -161,9 +162,9 @@ def test_with_logins_a_session_without_credentials_cannot_command_the_axis(tmp_p
     port = free_port()
     router = f"tcp/127.0.0.1:{port}"
     services = [
-        ("services.router", ["--listen", router, "--zenoh-config", str(ACL), "--users-file", str(users)]),
-        ("services.plant", ["--connect", router, "--rate", "200", *login_args("plant")]),
-        *[("services.axis", ["--axis", str(i), "--connect", router, *login_args(f"axis{i}")]) for i in range(3)],
+        ("marble.services.router", ["--listen", router, "--zenoh-config", str(ACL), "--users-file", str(users)]),
+        ("marble.services.plant", ["--connect", router, "--rate", "200", *login_args("plant")]),
+        *[("marble.services.axis", ["--axis", str(i), "--connect", router, *login_args(f"axis{i}")]) for i in range(3)],
     ]
 
     def session(mode: Mode, user: str | None = None, password: str | None = None) -> BusConfig:

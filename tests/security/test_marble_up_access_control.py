@@ -20,13 +20,13 @@ import pytest
 from seckit import ACL, ATTACK_S, ROBOT, AxisWatch, Service, publish_repeatedly, tls_session
 from testkit import eventually
 
-from marble import cli, commands  # noqa: F401  (commands registers `marble up`)
 from marble.messages import keys
 from marble.messages import types as T
 from marble.runtime.config import BusConfig, free_port
 from marble.runtime.zenoh_bus import ZenohBus, open_bus
-from services.supervisor import router_child, service_children
-from services.supervisor.cli import config_from_args
+from marble.services.supervisor import router_child, service_children
+from marble.services.supervisor.cli import config_from_args
+from marble.tools import cli
 
 
 def up(*argv: str) -> subprocess.CompletedProcess[str]:
@@ -66,7 +66,7 @@ def test_each_child_of_marble_up_connects_with_the_certificate_of_its_own_role(p
 def router_of(proc: subprocess.Popen[str]) -> psutil.Process | None:
     for p in psutil.Process(proc.pid).children(recursive=True):
         try:
-            if "services.router" in p.cmdline() and p.status() != psutil.STATUS_ZOMBIE:
+            if "marble.services.router" in p.cmdline() and p.status() != psutil.STATUS_ZOMBIE:
                 return p
         except psutil.Error:
             continue

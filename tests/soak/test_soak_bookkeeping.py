@@ -5,9 +5,9 @@ import math
 
 import pytest
 
-from marble import soak
 from marble.messages import types as T
-from marble.soak_run import plan_faults
+from marble.tools import soak
+from marble.tools.soak.run import plan_faults
 
 
 def report(cycles: int, missed: int, t_s: float, on_time=None, p99=500.0, overruns=0) -> T.DeadlineReport:
@@ -24,8 +24,8 @@ def state(cmd_seq: int, x=(0.5, 0.0, 0.7), t_s=0.0) -> T.PlantState:
 
 
 def test_service_names_come_from_the_module_argument():
-    assert soak.service_name(["python", "-u", "-m", "services.axis", "--axis", "2", "--robot", "a"]) == "axis2"
-    assert soak.service_name(["python", "-u", "-m", "services.plant", "--rate", "1000"]) == "plant"
+    assert soak.service_name(["python", "-u", "-m", "marble.services.axis", "--axis", "2", "--robot", "a"]) == "axis2"
+    assert soak.service_name(["python", "-u", "-m", "marble.services.plant", "--rate", "1000"]) == "plant"
     assert soak.service_name(["python", "-m", "marble", "up"]) == "supervisor"
     assert soak.service_name(["bash", "-c", "true"]) is None, "processes that are not services are not sampled"
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from services.supervisor.children import Child, Children
+from marble.services.supervisor.children import Child, Children
 
 # A stand-in service: reports ready, and on its first run exits 0 on its own after 0.3 s (a clean stop nobody
 # asked for); later runs stay up until SIGTERM. Each start adds a line to the file given as its argument.

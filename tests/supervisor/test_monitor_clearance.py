@@ -6,7 +6,7 @@ import time
 from marble.messages import types as T
 from marble.messages.codec import encode
 from marble.runtime.bus import Sample
-from services.supervisor.monitor import Monitor
+from marble.services.supervisor.monitor import Monitor
 
 
 def state(t_s: float, x: tuple[float, float, float]) -> Sample:

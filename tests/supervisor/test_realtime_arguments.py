@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from marble import cli, commands  # noqa: F401  (commands registers `marble up`)
-from services.supervisor import service_children
-from services.supervisor.cli import config_from_args
+from marble.services.supervisor import service_children
+from marble.services.supervisor.cli import config_from_args
+from marble.tools import cli
 
 
 def children_argv(*argv: str) -> dict[str, list[str]]:

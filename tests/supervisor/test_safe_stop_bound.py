@@ -13,7 +13,7 @@ from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.codec import encode
 from marble.messages.validate import Envelope, check_speed_bound
-from services.supervisor import policy
+from marble.services.supervisor import policy
 
 P = policy.PolicyParams()
 CONTACT = (0.0, 0.0, 200.0)  # above the 150 N interface force limit: the supervisor stops safely

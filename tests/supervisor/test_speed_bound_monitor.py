@@ -3,7 +3,7 @@
 from marble.messages import types as T
 from marble.messages.codec import encode
 from marble.runtime.bus import Sample
-from services.supervisor.monitor import Monitor
+from marble.services.supervisor.monitor import Monitor
 
 
 def state(seq: int, cmd_seq: int, speed: float) -> Sample:

@@ -11,7 +11,7 @@ from testkit import SupervisorOnBus
 from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.codec import Decoder, encode
-from services.supervisor import TASK_QUEUE, _task_loop
+from marble.services.supervisor import TASK_QUEUE, _task_loop
 
 
 def task(seq: int) -> bytes:

@@ -8,11 +8,11 @@ import sys
 import pytest
 from testkit import SupervisorOnBus, arm_state
 
-from marble import cli, commands  # noqa: F401  (commands registers `marble up`)
 from marble.messages.codec import encode
 from marble.messages.validate import Envelope, parse_envelope
-from services.supervisor import service_children
-from services.supervisor.cli import config_from_args
+from marble.services.supervisor import service_children
+from marble.services.supervisor.cli import config_from_args
+from marble.tools import cli
 
 
 def up_config(*argv: str):  # type: ignore[no-untyped-def]

@@ -9,7 +9,7 @@ from pathlib import Path
 import msgspec
 import pytest
 
-from marble.messages import contract_doc, generate
+from marble.messages import contract_doc, golden
 from marble.messages import types as T
 from marble.messages.codec import JSON, Decoder
 from marble.messages.validate import check_impedance, check_task
@@ -17,7 +17,7 @@ from marble.messages.validate import check_impedance, check_task
 ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "schemas" / "README.md"
 VECTORS = ROOT / "schemas" / "vectors"
-TYPES = {generate.snake(t.__name__): t for t in T.ALL_MESSAGES}
+TYPES = {golden.snake(t.__name__): t for t in T.ALL_MESSAGES}
 
 
 def blocks(kind: str) -> dict[str, str]:

@@ -18,7 +18,7 @@ from typing import Any
 import msgspec
 import pytest
 
-from marble.messages import generate
+from marble.messages import golden
 from marble.messages import types as T
 from marble.messages.codec import JSON, Decoder
 from marble.messages.validate import Rejected, check_impedance, check_task
@@ -26,8 +26,8 @@ from marble.messages.validate import Rejected, check_impedance, check_task
 ROOT = Path(__file__).resolve().parents[2]
 VECTORS = ROOT / "schemas" / "vectors"
 NODE_DIR = ROOT / "tests" / "wire" / "node"
-TYPES = {generate.snake(t.__name__): t for t in T.ALL_MESSAGES}
-NAMES = sorted(generate.golden_vectors())
+TYPES = {golden.snake(t.__name__): t for t in T.ALL_MESSAGES}
+NAMES = sorted(golden.golden_vectors())
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +69,7 @@ def test_bytes_from_node_decode_in_marble_to_the_golden_message(node_out, name: 
     out, _ = node_out
     data = (out / f"{name}.{variant}.msgpack").read_bytes()
     msg = Decoder(TYPES[name]).decode(data)
-    assert msg == generate.golden_vectors()[name], f"node's {variant} bytes of {name} decode to another message"
+    assert msg == golden.golden_vectors()[name], f"node's {variant} bytes of {name} decode to another message"
 
 
 def test_node_writes_whole_floats_as_integers_and_marble_still_accepts_them(node_out) -> None:
@@ -91,8 +91,8 @@ def test_float32_bytes_from_node_decode_within_float32_precision(node_out, name:
     out, _ = node_out
     data = (out / f"{name}.float32.msgpack").read_bytes()
     msg = Decoder(TYPES[name]).decode(data)
-    golden = msgspec.to_builtins(generate.golden_vectors()[name])
-    assert close(msgspec.to_builtins(msg), golden, rel=1e-6), f"{name} from float32 bytes: {msg}"
+    expected = msgspec.to_builtins(golden.golden_vectors()[name])
+    assert close(msgspec.to_builtins(msg), expected, rel=1e-6), f"{name} from float32 bytes: {msg}"
 
 
 def test_float32_variant_really_contains_float32(node_out) -> None:
@@ -114,7 +114,7 @@ def test_integers_written_as_floats_are_refused_with_a_reason(node_out, name: st
 def test_json_text_from_node_decodes_in_marble_to_the_golden_message(node_out, name: str) -> None:
     out, _ = node_out
     text = (out / f"{name}.node.json").read_bytes()
-    assert Decoder(TYPES[name]).decode(text, JSON) == generate.golden_vectors()[name]
+    assert Decoder(TYPES[name]).decode(text, JSON) == golden.golden_vectors()[name]
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -71,9 +71,9 @@ class Child:
 def robot() -> Iterator[str]:
     """A router and the axis-0 worker of robot arm1; yields the router's endpoint."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    router = Child(["-m", "services.router", "--listen", endpoint])
+    router = Child(["-m", "marble.services.router", "--listen", endpoint])
     router.wait_line(router.out, f"router ready on {endpoint}")
-    axis = Child(["-m", "services.axis", "--axis", "0", "--robot", ROBOT, "--connect", endpoint])
+    axis = Child(["-m", "marble.services.axis", "--axis", "0", "--robot", ROBOT, "--connect", endpoint])
     try:
         axis.wait_line(axis.out, "axis0 ready")
         yield endpoint
@@ -92,7 +92,7 @@ def bus(robot: str) -> Iterator[ZenohBus]:
 
 
 def marble(endpoint: str, *args: str, timeout_s: float = 20.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "marble.cli", *args, "--connect", endpoint], cwd=ROOT,
+    return subprocess.run([sys.executable, "-m", "marble.tools.cli", *args, "--connect", endpoint], cwd=ROOT,
                           capture_output=True, text=True, timeout=timeout_s)
 
 
@@ -145,7 +145,7 @@ def test_a_command_the_robot_refuses_exits_1_with_the_robots_reason(robot: str) 
 
 
 def test_bad_bytes_on_the_bus_yield_an_error_report_that_echo_prints_as_json(robot: str, bus: ZenohBus) -> None:
-    echo = Child(["-m", "marble.cli", "echo", keys.error(ROBOT), "--count", "1", "--duration", "15",
+    echo = Child(["-m", "marble.tools.cli", "echo", keys.error(ROBOT), "--count", "1", "--duration", "15",
                   "--connect", robot])
     try:
         echo.wait_line(echo.err, "marble echo: listening on marble/arm1/error")

@@ -10,14 +10,14 @@ from collections.abc import Iterator
 import msgspec
 import pytest
 
-from marble import wire
 from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.codec import JSON, encode
 from marble.messages.validate import Rejected
 from marble.runtime import BoundedQueue, MemoryNetwork, Sample
 from marble.runtime.service import CommonConfig, ServiceShell
-from services.axis import AxisConfig, AxisWorker
+from marble.services.axis import AxisConfig, AxisWorker
+from marble.tools.wire import client as wire
 
 ROBOT = keys.DEFAULT_ROBOT
 GOOD = {"ttl_s": 0.5, "x0": [0.6, 0, 0.7], "stiffness": [[300, 0, 0], [0, 300, 0], [0, 0, 300]],

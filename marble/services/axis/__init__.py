@@ -1,0 +1,272 @@
+"""Axis worker: one process per joint, like the paper's one Z-80 per axis.
+
+Reads ``marble/<robot>/command/impedance`` (ImpedanceCommand) and ``marble/<robot>/state`` (PlantState);
+writes ``marble/<robot>/effort/<axis>`` (AxisEffort, one per state, answered inside the state callback for
+the lowest latency), ``marble/<robot>/health/axis<axis>``, ``marble/<robot>/error``; liveliness token
+``marble/<robot>/alive/axis<axis>``.
+
+The last line of the safety envelope (:mod:`marble.services.axis.envelope`): a command is refused unless it passes
+:func:`~marble.messages.validate.check_impedance` and its energy bound from the last state is within the speed
+limit; every effort is limited in interface force, magnitude and rate. A refused command is reported on the
+error key and the command in force stays in force; an accepted one is acknowledged at once by a health message
+carrying its seq (and then by every effort that applies it).
+
+A command costs the axis ~40 us of Python (~140 us in the running system), and the state callback cannot run
+while it holds the GIL: a state that arrived during one waited for it, and these waits were most of the loop's
+slow cycles. While states flow, the command is therefore taken up right after the axis has sent an effort, in
+the slack before the next state (it then applies from the state after that: at most one period later).
+
+Fault injection for tests (:class:`AxisFault`, off by default): drop or delay a fraction of the efforts for a
+while, to exercise the plant's deadline monitoring and the supervisor's safe stop.
+"""
+
+from __future__ import annotations
+
+import random
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from marble.core import scalar
+from marble.core.arm import ArmParams, min_end_point_mass
+from marble.core.fields import Field
+from marble.core.scalar import speed_bound
+from marble.messages import keys
+from marble.messages import types as T
+from marble.messages.boundary import HotDecoder
+from marble.messages.codec import Decoder, encode
+from marble.messages.validate import Envelope, Rejected, check_impedance, check_speed_bound
+from marble.runtime.bus import Bus, Sample
+from marble.runtime.service import CommonConfig, ServiceShell
+from marble.services.axis.envelope import Limiter
+from marble.services.axis.step import ActiveCommand, AxisParams, compile_command, step
+
+ALIGN_FLOWING_S = 0.05  # states are flowing if one was answered this recently
+ALIGN_WAIT_S = 0.02  # the longest a command waits for the slack after an effort
+_NO_FIELD = scalar.PointField.of(Field())  # what a holding axis applies: no potential, damping only
+
+
+@dataclass(frozen=True, slots=True)
+class AxisFault:
+    """Test hook: while active, drop ``drop_fraction`` of the efforts and delay the others by ``delay_us``.
+
+    Active from ``after_s`` to ``after_s + for_s`` (wall seconds after the first state; ``for_s=None``: for ever).
+    """
+
+    drop_fraction: float = 0.0
+    delay_us: float = 0.0
+    seed: int = 0
+    after_s: float = 0.0
+    for_s: float | None = None
+
+    @property
+    def enabled(self) -> bool:
+        return self.drop_fraction > 0.0 or self.delay_us > 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class AxisConfig:
+    axis: int
+    common: CommonConfig = field(default_factory=CommonConfig)
+    arm: ArmParams = field(default_factory=ArmParams)
+    envelope: Envelope = field(default_factory=Envelope)
+    fault: AxisFault = field(default_factory=AxisFault)
+
+
+class _FaultInjector:
+    def __init__(self, fault: AxisFault) -> None:
+        self.fault = fault
+        self._rng = random.Random(fault.seed)
+        self._start: float | None = None
+        self.dropped = 0
+        self.delayed = 0
+        self._line: deque[tuple[float, Callable[[], None]]] = deque()
+        self._wake = threading.Condition()
+        if fault.delay_us > 0.0:
+            threading.Thread(target=self._delay_line, name="fault-delay", daemon=True).start()
+
+    def handle(self, send: Callable[[], None]) -> None:
+        """Called once per effort with the function that sends it: drop it, send it late, or send it now.
+
+        A late effort waits on a thread of its own, like an effort held up on its way: the axis goes on
+        receiving (blocking the callback would stall zenoh's one thread of this process, and every later state)."""
+        now = time.monotonic()
+        if self._start is None:
+            self._start = now
+        t = now - self._start - self.fault.after_s
+        if t < 0.0 or (self.fault.for_s is not None and t > self.fault.for_s):
+            send()
+            return
+        if self._rng.random() < self.fault.drop_fraction:
+            self.dropped += 1
+            return
+        if self.fault.delay_us > 0.0:
+            self.delayed += 1
+            with self._wake:
+                self._line.append((now + self.fault.delay_us * 1e-6, send))
+                self._wake.notify()
+            return
+        send()
+
+    def _delay_line(self) -> None:
+        while True:
+            with self._wake:
+                while not self._line:
+                    self._wake.wait()
+                due, send = self._line[0]
+            pause = due - time.monotonic()
+            if pause > 0:
+                time.sleep(pause)
+            with self._wake:
+                self._line.popleft()
+            try:
+                send()
+            except Exception:  # the bus closed under a late effort: the worker is stopping
+                return
+
+
+class AxisWorker:
+    """The shell around :func:`marble.services.axis.step.step`: holds the active command, answers states."""
+
+    def __init__(self, config: AxisConfig, shell: ServiceShell) -> None:
+        self.params = AxisParams(axis=config.axis, arm=config.arm)
+        self.config = config
+        self.shell = shell
+        self.active: ActiveCommand | None = None
+        self.answered = 0
+        self.holding = True
+        self.refused = 0  # commands refused by the envelope's speed bound
+        self.lowered = 0  # commands over the speed limit accepted because they lower the bound in force
+        self.limiter = Limiter(self.params, config.envelope)
+        self._arm_limit = config.arm.effort_limit[config.axis]
+        self._m_min = min_end_point_mass(config.arm)
+        self._state: T.PlantState | None = None  # the last state: the energy bound of a new command starts there
+        self._unchecked: T.ImpedanceCommand | None = None  # accepted before any state: checked at the first one
+        self._last_state_s = -1e9  # monotonic time of the last state answered
+        self._slack = threading.Event()  # set right after an effort went out, while a command waits for it
+        self._command_waiting = False
+        self._state_thread = -1
+        self._fault = _FaultInjector(config.fault) if config.fault.enabled else None
+        self._commands = Decoder(
+            T.ImpedanceCommand, lambda c: check_impedance(c, config.envelope, time.time(), config.arm)
+        )
+        self._states = HotDecoder(shell.boundary, T.PlantState)
+        self._pub = shell.bus.publisher(keys.effort(shell.robot, config.axis), realtime=True)
+        self._cmd_key = keys.impedance(shell.robot)
+        self._subs = [
+            shell.bus.subscribe(self._cmd_key, self.on_command),
+            shell.bus.subscribe(keys.state(shell.robot), self.on_state, realtime=True),
+        ]
+
+    def on_command(self, sample: Sample) -> None:
+        """On zenoh, a thread of its own (not the one that answers states); a bus that delivers both on one thread
+        (the in-memory one, driven synchronously) has no slack to wait for."""
+        if (time.monotonic() - self._last_state_s < ALIGN_FLOWING_S
+                and threading.get_ident() != self._state_thread):  # wait for the slack after the next effort
+            self._slack.clear()
+            self._command_waiting = True
+            self._slack.wait(ALIGN_WAIT_S)
+            self._command_waiting = False
+        self.take_command(sample)
+
+    def take_command(self, sample: Sample) -> None:
+        cmd = self.shell.boundary.decode(self._commands, sample.key, sample.payload, sample.encoding)
+        if cmd is None:
+            return
+        active = compile_command(cmd, time.monotonic(), self.params)  # a re-sent seq refreshes its time-to-live
+        state = self._state
+        if state is not None and not self._within_speed_limit(cmd, active, state):
+            return
+        self._unchecked = cmd if state is None else None
+        self.active = active
+        self.shell.cmd_seq = cmd.seq
+        # the acknowledgement goes out at once: a command replaced within one tick is never echoed by an effort
+        if not self.shell.stop.is_set():
+            self.shell.publish_health("ok", f"command {cmd.seq} accepted: in force", self.status()[2])
+
+    def _within_speed_limit(self, cmd: T.ImpedanceCommand, active: ActiveCommand, state: T.PlantState) -> bool:
+        """The energy bound of ``cmd`` from ``state``; refuse (report, keep the command in force) above the limit,
+        unless ``cmd`` lowers the ceiling: a command whose bound is no higher than that of what is in force now
+        (holding: the kinetic energy alone) makes nothing faster, so a stop is never refused because the arm is
+        already too fast."""
+        bound = speed_bound(active.field, state.q, state.qd, self.params.arm, self._m_min)
+        try:
+            check_speed_bound(cmd, bound, self.config.envelope)
+        except Rejected as exc:
+            if bound <= self._bound_in_force(state) * (1.0 + 1e-9):
+                self.lowered += 1
+                return True
+            self.refused += 1
+            self.shell.boundary.reject(self._cmd_key, str(exc), cmd.seq)
+            return False
+        return True
+
+    def _bound_in_force(self, state: T.PlantState) -> float:
+        """The energy bound, from ``state``, of what the axis applies now: the command in force, or (holding,
+        damping only) no potential at all."""
+        active = self.active
+        if active is None or self.holding:
+            return speed_bound(_NO_FIELD, state.q, state.qd, self.params.arm, self._m_min)
+        return speed_bound(active.field, state.q, state.qd, self.params.arm, self._m_min)
+
+    def on_state(self, sample: Sample) -> None:
+        t0 = time.perf_counter()
+        state = self._states.decode(sample.key, sample.payload, sample.encoding)
+        if state is None:
+            return
+        self._state = state
+        active = self.active
+        if self._unchecked is not None:  # rare: a command that arrived before the first state
+            cmd, self._unchecked = self._unchecked, None
+            if active is not None and active.seq == cmd.seq and not self._within_speed_limit(cmd, active, state):
+                self.active = active = None
+                self.shell.cmd_seq = -1
+        now = time.monotonic()
+        out = step(active, state.q, state.qd, now, self.params)
+        self.holding = out.holding
+        limit = active.effort_limit if active is not None and not out.holding else self._arm_limit
+        tau = self.limiter.apply(out, state.q, state.qd, state.t_s, limit)
+        compute_us = (time.perf_counter() - t0) * 1e6
+        payload = encode(T.AxisEffort(axis=self.params.axis, seq=state.seq, tau=tau, compute_us=compute_us,
+                                      cmd_seq=out.cmd_seq, holding=out.holding))
+        if self._fault is not None:
+            self._fault.handle(lambda: self._pub.put(payload))
+        else:
+            self._pub.put(payload)
+        self.answered += 1
+        self._last_state_s = now
+        self._state_thread = threading.get_ident()
+        if self._command_waiting:
+            self._slack.set()
+
+    def status(self) -> tuple[T.Status, str, dict[str, float]]:
+        lim = self.limiter
+        figures = {"answered": float(self.answered), "refused_speed": float(self.refused),
+                   "accepted_lowering_bound": float(self.lowered),
+                   "force_limited": float(lim.force_limited), "rate_limited": float(lim.rate_limited),
+                   "max_force_n": lim.max_force_n}
+        if self._fault is not None:
+            figures.update(fault_dropped=float(self._fault.dropped), fault_delayed=float(self._fault.delayed))
+        if self.active is None:
+            return "holding", "no impedance command yet: holding (damping only)", figures
+        if self.holding:
+            return "holding", f"command {self.active.seq} expired: holding (damping only)", figures
+        return "ok", f"command {self.active.seq} in force", figures
+
+    def close(self) -> None:
+        for s in self._subs:
+            s.close()
+
+
+def main(config: AxisConfig, bus: Bus | None = None) -> int:
+    name = f"axis{config.axis}"
+    with ServiceShell(config.common, name, bus) as shell:
+        worker = AxisWorker(config, shell)
+        shell.announce()
+        try:
+            shell.run_until_stopped(worker.status)
+        finally:
+            worker.close()
+    return 0

@@ -1,0 +1,38 @@
+"""``python -m marble.services.axis --axis N``: one axis worker."""
+
+import argparse
+import sys
+
+from marble.core.arm import ArmParams
+from marble.messages.validate import parse_envelope
+from marble.runtime.service import add_common_arguments, common_config_from_args
+from marble.services.axis import AxisConfig, AxisFault, main
+
+parser = argparse.ArgumentParser(prog="python -m marble.services.axis", description=__doc__)
+parser.add_argument("--axis", type=int, choices=(0, 1, 2), required=True, help="joint index")
+parser.add_argument("--envelope", action="append", default=[], metavar="NAME=VALUE",
+                    help="a safety-envelope limit (marble.messages.validate.Envelope), e.g. max_speed_mps=1.5; "
+                         "repeatable")
+faults = parser.add_argument_group("fault injection (tests only; off by default)")
+faults.add_argument("--fault-drop-fraction", type=float, default=0.0, metavar="P", help="drop this fraction of efforts")
+faults.add_argument("--fault-delay-us", type=float, default=0.0, metavar="D", help="delay the others by D us")
+faults.add_argument("--fault-seed", type=int, default=0, help="seed of the drop draws")
+faults.add_argument("--fault-after", type=float, default=0.0, metavar="S", help="start S s after the first state")
+faults.add_argument("--fault-for", type=float, default=None, metavar="S", help="then last S s (default: for ever)")
+parser.add_argument("--slide-mass", type=float, default=ArmParams().slide_mass_kg, metavar="KG",
+                    help="mass of the sliding link, kg: the arm model used for gravity compensation "
+                         "(default: %(default)s)")
+add_common_arguments(parser, realtime=True)
+args = parser.parse_args()
+if not 0.0 < args.slide_mass < 1e3:
+    parser.error("--slide-mass must be in (0, 1000) kg")
+if not 0.0 <= args.fault_drop_fraction <= 1.0 or args.fault_delay_us < 0.0:
+    parser.error("--fault-drop-fraction must be in [0, 1] and --fault-delay-us >= 0")
+try:
+    envelope = parse_envelope(args.envelope)
+except ValueError as exc:
+    parser.error(str(exc))
+fault = AxisFault(drop_fraction=args.fault_drop_fraction, delay_us=args.fault_delay_us, seed=args.fault_seed,
+                  after_s=args.fault_after, for_s=args.fault_for)
+sys.exit(main(AxisConfig(axis=args.axis, common=common_config_from_args(args), envelope=envelope, fault=fault,
+                        arm=ArmParams(slide_mass_kg=args.slide_mass))))

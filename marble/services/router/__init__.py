@@ -1,0 +1,48 @@
+"""The zenoh router every marble process connects to: a zenoh session in `router` mode (no zenohd binary).
+
+It introduces peers to each other (gossip), after which their traffic flows peer to peer and survives the
+router's death; it also serves clients, whose traffic does go through it.
+
+Key expressions: reads and writes none of its own.
+
+    python -m marble.services.router --listen tcp/127.0.0.1:7447 [--lowlatency]
+
+Prints `router ready on <endpoints>` once listening, runs until SIGINT/SIGTERM, exits 0 after closing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+from dataclasses import replace
+
+from marble.runtime import BusConfig, add_bus_arguments, bus_config_from_args, open_bus
+
+
+def main(config: BusConfig, stop: threading.Event | None = None) -> int:
+    """Run the router until `stop` is set or SIGINT/SIGTERM arrives; returns the exit code."""
+    config = replace(config, mode="router")
+    stop = stop if stop is not None else threading.Event()
+    if threading.current_thread() is threading.main_thread():
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, lambda *_: stop.set())
+    try:
+        bus = open_bus(config)
+    except ConnectionError as exc:
+        print(f"router failed to start: {exc}", file=sys.stderr, flush=True)
+        return 1
+    try:
+        print(f"router ready on {', '.join(config.listen_endpoints())}", flush=True)
+        while not stop.wait(0.5):  # a timed wait keeps signal handlers responsive
+            pass
+    finally:
+        bus.close()
+    return 0
+
+
+def parse_args(argv: list[str] | None = None) -> BusConfig:
+    parser = argparse.ArgumentParser(prog="python -m marble.services.router", description="marble's zenoh router")
+    add_bus_arguments(parser, fixed_mode="router")
+    return replace(bus_config_from_args(parser.parse_args(argv)), mode="router")

@@ -1,0 +1,5 @@
+import sys
+
+from marble.services.router import main, parse_args
+
+sys.exit(main(parse_args()))

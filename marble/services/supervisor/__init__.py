@@ -1,0 +1,170 @@
+"""Supervisor (asyncio, one task group): tasks -> impedance commands, process supervision, safe mode, report.
+
+Reads ``marble/<robot>/observe``, ``.../invaders``, ``.../deadline``, ``.../command/task`` (TaskCommand from any
+client), ``.../error`` (every service's rejections, for the report), liveliness ``marble/<robot>/alive/*``;
+writes ``marble/<robot>/command/impedance`` (ImpedanceCommand, re-published every 20 ms of simulated time with
+a time-to-live), ``.../health/supervisor``, ``.../error``.
+
+Embedded (``marble up``): it also starts the router (not with ``--no-router``: then the services join a router
+someone else runs) and every service as child processes, and restarts the ones that die. In compose mode
+(``spawn=False``) the containers are the processes: it supervises, never spawns.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import json
+import math
+import signal
+import sys
+import time
+
+from marble.messages import keys
+from marble.runtime.bridge import AsyncSubscription
+from marble.runtime.service import ServiceShell
+from marble.services.supervisor.children import Children
+from marble.services.supervisor.embedded import child_bus_args, report, router_child, service_children, summary_text
+from marble.services.supervisor.supervisor import TASK_QUEUE, Supervisor, SupervisorConfig
+
+__all__ = ["TASK_QUEUE", "Supervisor", "SupervisorConfig", "child_bus_args", "main", "report", "router_child", "run",
+           "service_children", "summary_text"]
+
+
+async def progress(sup: Supervisor, stop: asyncio.Event) -> None:
+    tty = sys.stdout.isatty()
+    last_print = 0.0
+    while not stop.is_set():
+        await asyncio.sleep(0.5)
+        m, dl, st = sup.monitor, sup.monitor.deadline, sup.monitor.state
+        if st is None or dl is None:
+            continue
+        line = (
+            f"t={st.t_s:6.1f} s  target {min(sup.target_index + 1, len(sup.scenario.targets))}/"
+            f"{len(sup.scenario.targets)}  reached {sup.targets_reached}  "
+            f"miss {100 * dl.cycles_missed / max(1, dl.cycles):.2f} %  "
+            f"p99 {dl.latency_us.p99:4.0f} us  speed {m.max_speed:.2f}/{m.max_bound:.2f} m/s  "
+            f"clearance {m.min_clearance * 1000 if math.isfinite(m.min_clearance) else float('nan'):.0f} mm  "
+            f"collisions {m.collisions}  {sup.mode}"
+        )
+        if tty:
+            print("\r" + line[:200], end="", flush=True)
+        elif time.monotonic() - last_print > 5.0:
+            print(line, flush=True)
+            last_print = time.monotonic()
+    if tty:
+        print()
+
+
+async def run(config: SupervisorConfig) -> dict[str, object]:
+    children = Children(log_dir=config.log_dir)
+    if config.log_dir is not None:
+        config.log_dir.mkdir(parents=True, exist_ok=True)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    started = time.monotonic()
+    order = ["dashboard", "plant", "perception", "axis0", "axis1", "axis2", "router"]
+    try:
+        if config.spawn and config.start_router:
+            await children.start(router_child(config))
+        # the supervisor itself runs at normal priority (its children would inherit SCHED_FIFO)
+        own = dataclasses.replace(config.common, realtime_priority=0, cpus=(), fast_wake=False)
+        with ServiceShell(own, "supervisor") as shell:
+            sup = Supervisor(config, shell)
+            try:
+                if config.spawn:
+                    for child in service_children(config):
+                        await children.start(child)
+                        if child.name == "dashboard" and " open " in child.ready_line:
+                            print(f"dashboard: open {child.ready_line.split(' open ', 1)[1]}", flush=True)
+                shell.announce(f"scenario {config.scenario}")
+                started = time.monotonic()
+                async with asyncio.TaskGroup() as tg:
+                    tg.create_task(_policy_loop(sup, stop))
+                    tg.create_task(_health_loop(shell, sup, stop))
+                    if config.progress:
+                        tg.create_task(progress(sup, stop))
+                    tg.create_task(_end_watch(sup, children, stop))
+                    tg.create_task(_task_loop(sup, stop))
+                    if config.spawn:
+                        tg.create_task(_watchdog(sup, children, stop))
+                wall = time.monotonic() - started
+                result = report(sup, children, wall)
+            finally:
+                await children.stop_all([n for n in order if n != "router"])
+                sup.close()
+    finally:
+        await children.stop_all(order)
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+    return result
+
+
+async def _policy_loop(sup: Supervisor, stop: asyncio.Event) -> None:
+    while not stop.is_set():
+        sup.command()
+        await asyncio.sleep(0.002)
+
+
+async def _health_loop(shell: ServiceShell, sup: Supervisor, stop: asyncio.Event) -> None:
+    while not stop.is_set():
+        s, detail, figures = sup.status()
+        shell.publish_health(s, detail, figures)
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(stop.wait(), 0.5)
+
+
+async def _task_loop(sup: Supervisor, stop: asyncio.Event) -> None:
+    """Task commands from any client, through the one zenoh -> asyncio bridge (bounded: the oldest waiting task
+    is dropped, counted and reported like any other rejection)."""
+    async with AsyncSubscription(sup.shell.bus, keys.task(sup.shell.robot), maxsize=TASK_QUEUE,
+                                 on_drop=sup.task_dropped) as tasks:
+        while not stop.is_set():
+            with contextlib.suppress(TimeoutError):
+                sup.take_task(await asyncio.wait_for(tasks.get(), 0.25))
+
+
+async def _watchdog(sup: Supervisor, children: Children, stop: asyncio.Event, grace_s: float = 1.5) -> None:
+    """A child whose liveliness token vanished while its process lives is hung (its lease expired): kill it, and
+    the restart follows from its exit like any crash."""
+    gone_since: dict[str, float] = {}
+    while not stop.is_set():
+        await asyncio.sleep(0.25)
+        now = time.monotonic()
+        for name, child in children.children.items():
+            alive = sup.monitor.alive.get(name)
+            running = child.proc is not None and child.proc.returncode is None
+            if alive is False and running and child.restart and not children.stopping:
+                gone_since.setdefault(name, now)
+                if now - gone_since[name] > grace_s:
+                    print(f"supervisor: {name} lost its liveliness token {grace_s} s ago but still runs: "
+                          "hung; killing it", flush=True)
+                    children.kill(name)
+                    gone_since.pop(name)
+                    sup.monitor.alive.pop(name, None)
+            else:
+                gone_since.pop(name, None)
+
+
+async def _end_watch(sup: Supervisor, children: Children, stop: asyncio.Event) -> None:
+    """The run ends on a signal, when the plant finished its duration, or when every target is reached."""
+    while not stop.is_set():
+        plant = children.children.get("plant")
+        if sup.done.is_set() or (plant is not None and plant.finished):
+            await asyncio.sleep(0.3)  # the last deadline report
+            stop.set()
+        await asyncio.sleep(0.05)
+
+
+def main(config: SupervisorConfig) -> int:
+    result = asyncio.run(run(config))
+    text = summary_text(result)
+    print(text, flush=True)
+    if config.report_path is not None:
+        config.report_path.parent.mkdir(parents=True, exist_ok=True)
+        config.report_path.write_text(json.dumps(result, indent=2) + "\n")
+        print(f"report written to {config.report_path}", flush=True)
+    return 0

@@ -1,0 +1,138 @@
+"""What ``marble up`` starts (the router and every service as child processes, with their arguments) and what it
+reports at the end."""
+
+from __future__ import annotations
+
+import math
+
+from marble.messages import types as T
+from marble.messages.validate import envelope_arguments
+from marble.services.supervisor import identity
+from marble.services.supervisor.children import Child, Children, python_module
+from marble.services.supervisor.supervisor import Supervisor, SupervisorConfig
+
+# --- the embedded system ------------------------------------------------------------------------------------
+
+
+def child_bus_args(config: SupervisorConfig, role: str) -> list[str]:
+    """A child's own security options: its role's certificate (``--tls-dir``) and the zenoh file (the ACL)."""
+    return identity.child_bus_args(role, config.tls_dir, config.common.bus.config_file)
+
+
+def router_child(config: SupervisorConfig) -> Child:
+    lowlatency = ["--lowlatency"] if config.common.bus.lowlatency else []
+    return Child("router", python_module("marble.services.router", "--listen", config.router_endpoint, *lowlatency,
+                                         *child_bus_args(config, "router")))
+
+
+def service_children(config: SupervisorConfig) -> list[Child]:
+    common = ["--robot", config.common.robot, "--connect", config.router_endpoint]
+    if config.common.bus.lowlatency:
+        common.append("--lowlatency")
+    common += list(config.extra_service_args)
+    plant = ["--rate", str(config.rate_hz), "--clock", config.clock]
+    if config.duration_s is not None:
+        plant += ["--duration", str(config.duration_s)]
+    perception = ["--scenario", config.scenario]
+    if config.invaders is not None:
+        perception += ["--invaders", str(config.invaders)]
+    # SCHED_FIFO only when paced by the wall clock: a lockstep loop runs flat out and at real-time priority it
+    # would starve everything else on the machine
+    fifo = config.common.realtime_priority > 0 and config.clock == "realtime"
+    rt = ["--rt-priority", str(config.common.realtime_priority)] if fifo else []
+    # a lockstep loop gains from fast wake-ups too (1.8x -> 2.9x real time measured): the CPUs idle between hops
+    fast = ["--fast-wake"] if not fifo and (config.common.fast_wake or (
+        config.clock == "lockstep" and config.common.realtime_priority > 0)) else []
+    # the plant is the loop's clock: one level above the axes, so its tick preempts an axis that is mid-answer
+    # instead of waiting for it (equal SCHED_FIFO priorities never preempt each other)
+    rt_plant = ["--rt-priority", str(min(99, config.common.realtime_priority + 1))] if fifo else list(fast)
+    rt = rt or list(fast)
+    if config.rt_cpus:
+        rt += ["--cpus", config.rt_cpus]
+        rt_plant += ["--cpus", config.rt_cpus]
+    env = [a for item in envelope_arguments(config.envelope) for a in ("--envelope", item)]
+    children = [Child(f"axis{i}", python_module("marble.services.axis", "--axis", str(i), *rt, *env, *common,
+                                                *child_bus_args(config, f"axis{i}")))
+                for i in range(3)]
+    children.append(Child("perception", python_module("marble.services.perception", *perception, *common,
+                                                      *child_bus_args(config, "perception"))))
+    if config.dashboard:
+        dash = ["--rrd", str(config.rrd_path)] if config.rrd_path else []
+        children.append(Child("dashboard", python_module("marble.services.dashboard", *dash, *common,
+                                                         *child_bus_args(config, "dashboard"))))
+    children.append(Child("plant", python_module("marble.services.plant", *plant, *rt_plant, *common,
+                                                 *child_bus_args(config, "plant")), finishes=True))
+    return children
+
+
+def report(sup: Supervisor, children: Children, wall_s: float) -> dict[str, object]:
+    m = sup.monitor
+    dl = m.deadline
+    cycles = dl.cycles if dl else 0
+    misses = [a - b for a, b in zip((cycles,) * 3, dl.on_time, strict=True)] if dl else [0, 0, 0]
+    lat = dl.latency_total_us if dl else T.Latency()
+    restarts = {c.name: c.restarts for c in children.children.values() if c.restarts}
+    recovery = [r for c in children.children.values() for r in c.recovery_s]
+    # rejected messages of every service: the error reports seen on the error key (exact, immediate, and they
+    # survive a restart of the reporting service, unlike its Health.rejected), plus this service's own count
+    rejected_by_service, rejected_by_key = m.errors.totals()
+    return {
+        "scenario": sup.config.scenario,
+        "clock": sup.config.clock,
+        "duration_s": dl.t_s if dl else 0.0,
+        "wall_s": wall_s,
+        "rate_hz": sup.config.rate_hz,
+        "cycles": cycles,
+        "deadline_misses": {f"axis{i}": misses[i] for i in range(3)},
+        "late": {f"axis{i}": dl.late[i] for i in range(3)} if dl else {},
+        "braked_periods": {f"axis{i}": dl.brake[i] for i in range(3)} if dl else {},
+        "cycles_missed": dl.cycles_missed if dl else 0,
+        "miss_rate": (dl.cycles_missed / cycles) if dl and cycles else 0.0,
+        "overruns": dl.overruns if dl else 0,
+        "cycle_latency_us": {"p50": lat.p50, "p99": lat.p99, "p999": lat.p999, "max": lat.max},
+        "min_clearance_m": m.min_clearance if math.isfinite(m.min_clearance) else None,
+        "collisions": m.collisions,
+        "targets_reached": sup.targets_reached,
+        "targets_total": len(sup.scenario.targets),
+        "max_speed_mps": m.max_speed,
+        "speed_bound_mps": m.max_bound,
+        "speed_bound_violations": m.bound_violations,
+        "speed_bound_violation_first": m.violations,
+        "min_speed_margin_mps": m.min_bound_margin if math.isfinite(m.min_bound_margin) else None,
+        "safe_stops": sup.safe_stops,
+        "restarts": sum(restarts.values()),
+        "restarts_by_service": restarts,
+        "recovery_s": recovery,
+        "rejected_messages": sum(rejected_by_service.values()),
+        "rejected_by_service": rejected_by_service,
+        "rejected_by_key": rejected_by_key,
+        "envelope_refusals": sup.envelope_refusals,
+        "safe_stop_lowered": sup.safe_stop_lowered,
+        "max_interface_force_n": m.max_interface_force,
+        "commands_sent": sup.seq,
+        "realtime_factor": (dl.t_s / wall_s) if dl and wall_s > 0 else 0.0,
+    }
+
+
+def summary_text(r: dict[str, object]) -> str:
+    lat = r["cycle_latency_us"]
+    assert isinstance(lat, dict)
+    clearance = r["min_clearance_m"]
+    assert clearance is None or isinstance(clearance, float)
+    return "\n".join(
+        [
+            f"marble: {r['scenario']} scenario, {r['clock']} clock at {r['rate_hz']:g} Hz",
+            f"  simulated {r['duration_s']:.2f} s in {r['wall_s']:.2f} s wall ({r['realtime_factor']:.2f}x real time), "
+            f"{r['cycles']} cycles",
+            f"  targets reached     {r['targets_reached']} of {r['targets_total']}",
+            f"  collisions          {r['collisions']}   (min clearance "
+            f"{'n/a' if clearance is None else f'{clearance * 1000:.0f} mm'})",
+            f"  top speed           {r['max_speed_mps']:.3f} m/s  (energy bound {r['speed_bound_mps']:.3f} m/s, "
+            f"{r['speed_bound_violations']} violations)",
+            f"  deadline misses     {r['cycles_missed']} cycles ({100 * float(r['miss_rate']):.3f} %), per axis "  # type: ignore[arg-type]
+            f"{list(r['deadline_misses'].values())}",  # type: ignore[attr-defined]
+            f"  cycle latency       p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, p99.9 {lat['p999']:.0f} us, "
+            f"max {lat['max']:.0f} us",
+            f"  safe stops {r['safe_stops']}, restarts {r['restarts']}, rejected messages {r['rejected_messages']}",
+        ]
+    )

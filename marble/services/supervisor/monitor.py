@@ -1,0 +1,114 @@
+"""What the supervisor watches, fed by bus callbacks: states, invaders, deadline reports, error reports,
+liveliness.
+
+Bus callbacks only decode and update plain fields (cheap, no asyncio); the supervisor's loop reads them. Every
+sample is decoded through the supervisor's boundary: one that fails is counted, reported on the error key and
+dropped, and the last good value stays. Run figures for the report (top speed against the energy bound,
+clearance, collisions, the largest interface force, rejected messages of every service) are accumulated here.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import OrderedDict
+
+from marble.core.clearance import state_clearance
+from marble.messages import types as T
+from marble.messages.boundary import Boundary, ErrorTally, HotDecoder
+from marble.messages.codec import Decoder
+from marble.messages.validate import Envelope, check_invaders
+from marble.runtime.bus import Sample
+
+BOUND_TOLERANCE = 1.02  # discretisation (zero-order hold at the axis rate) and ~float noise
+BOUND_FLOOR_MPS = 1e-6  # a command issued at rest at its minimum has a bound of 0: integrator noise is no violation
+KEPT_VIOLATIONS = 5
+
+
+class Monitor:
+    def __init__(self, boundary: Boundary | None = None, envelope: Envelope = Envelope()) -> None:
+        self.boundary = boundary if boundary is not None else Boundary("supervisor")
+        self._state_dec = HotDecoder(self.boundary, T.PlantState)
+        self._inv_dec = Decoder(T.Invaders, lambda m: check_invaders(m, envelope, time.time()))
+        self._dl_dec = Decoder(T.DeadlineReport)
+        self.errors = ErrorTally(self.boundary, self.boundary.service)
+        self._lock = threading.Lock()
+        self.state: T.PlantState | None = None
+        self.invaders: T.Invaders | None = None
+        self.deadline: T.DeadlineReport | None = None
+        self.alive: dict[str, bool] = {}
+        self.states = 0
+        self.max_speed = 0.0
+        self.min_clearance = math.inf
+        self.collisions = 0
+        self._in_collision = False
+        self.bounds: OrderedDict[int, float] = OrderedDict()  # cmd seq -> a-priori speed bound
+        self.max_bound = 0.0
+        self.bound_violations = 0
+        self.min_bound_margin = math.inf
+        self.violations: list[dict[str, float]] = []  # the first few, for the report (what broke which bound)
+        self.acked_cmd_seq = -1
+        self.max_interface_force = 0.0  # largest measured |f_contact| (N)
+
+    def add_bound(self, seq: int, bound: float) -> None:
+        with self._lock:
+            self.bounds[seq] = bound
+            while len(self.bounds) > 2000:
+                self.bounds.popitem(last=False)
+        self.max_bound = max(self.max_bound, bound)
+
+    def on_state(self, sample: Sample) -> None:
+        st = self._state_dec.decode(sample.key, sample.payload, sample.encoding)
+        if st is None:
+            return
+        prev = self.state
+        if prev is not None and st.t_s < prev.t_s:
+            # a restarted plant: its arm starts again at q0, a jump no field did. The bounds were computed from the
+            # old plant's states, so they say nothing about this one; its own commands get their own bounds.
+            with self._lock:
+                self.bounds.clear()
+        self.state = st
+        self.states += 1
+        speed = math.sqrt(st.v[0] ** 2 + st.v[1] ** 2 + st.v[2] ** 2)
+        self.max_speed = max(self.max_speed, speed)
+        fc = st.f_contact
+        force = math.sqrt(fc[0] ** 2 + fc[1] ** 2 + fc[2] ** 2)
+        if force > self.max_interface_force:
+            self.max_interface_force = force
+        if st.cmd_seq != self.acked_cmd_seq:
+            self.acked_cmd_seq = st.cmd_seq
+        with self._lock:
+            bound = self.bounds.get(st.cmd_seq)
+        if bound is not None:
+            self.min_bound_margin = min(self.min_bound_margin, bound - speed)
+            if speed > bound * BOUND_TOLERANCE + BOUND_FLOOR_MPS:
+                self.bound_violations += 1
+                if len(self.violations) < KEPT_VIOLATIONS:
+                    self.violations.append({"state_seq": st.seq, "t_s": st.t_s, "cmd_seq": st.cmd_seq,
+                                            "speed_mps": speed, "bound_mps": bound})
+                    print(f"supervisor: speed {speed:.4f} m/s over the energy bound {bound:.4f} m/s of command "
+                          f"{st.cmd_seq} (state {st.seq}, t {st.t_s:.3f} s)", flush=True)
+        c = state_clearance(st, self.invaders)
+        if c is not None:
+            self.min_clearance = min(self.min_clearance, c)
+            hit = c < 0.0
+            if hit and not self._in_collision:
+                self.collisions += 1
+            self._in_collision = hit
+
+    def on_invaders(self, sample: Sample) -> None:
+        inv = self.boundary.decode(self._inv_dec, sample.key, sample.payload, sample.encoding)
+        if inv is not None:
+            self.invaders = inv
+
+    def on_deadline(self, sample: Sample) -> None:
+        dl = self.boundary.decode(self._dl_dec, sample.key, sample.payload, sample.encoding)
+        if dl is not None:
+            self.deadline = dl
+
+    def on_error(self, sample: Sample) -> None:
+        self.errors.on_sample(sample.key, sample.payload, sample.encoding)
+
+    def on_liveliness(self, key: str, alive: bool) -> None:
+        self.alive[key.rsplit("/", 1)[-1]] = alive

@@ -1,0 +1,57 @@
+"""Clearance to the invaders: the plain-float law and its numpy twin agree; moving invaders are moved on."""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from marble.core.clearance import OTHER_CLOCK_S, clearance, clearance_np, state_clearance
+
+
+@dataclass(frozen=True)
+class Inv:
+    position: tuple[float, float, float]
+    velocity: tuple[float, float, float]
+    radius: float
+
+
+@dataclass(frozen=True)
+class Invs:
+    t_s: float
+    invaders: list[Inv]
+
+
+@dataclass(frozen=True)
+class St:
+    t_s: float
+    x: tuple[float, float, float]
+
+
+def test_plain_float_clearance_equals_its_numpy_twin():
+    rng = np.random.default_rng(11)
+    for n in (1, 2, 7):
+        c, v, r = rng.uniform(-1, 1, (n, 3)), rng.normal(0, 0.5, (n, 3)), rng.uniform(0.02, 0.2, n)
+        invs = [Inv(tuple(c[i]), tuple(v[i]), float(r[i])) for i in range(n)]  # type: ignore[arg-type]
+        for _ in range(50):
+            x, dt = rng.uniform(-1, 1, 3), float(rng.uniform(0, 0.1))
+            assert math.isclose(clearance(tuple(x), invs, dt), clearance_np(x, c, v, r, dt), rel_tol=1e-12,
+                                abs_tol=1e-12), f"{n} invaders at {x}, dt {dt}"
+
+
+def test_clearance_is_the_distance_to_the_surface_negative_inside_and_infinite_without_invaders():
+    inv = Inv((1.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.1)
+    assert math.isclose(clearance((0.0, 0.0, 0.0), [inv]), 0.9), "1 m to the centre, 0.1 m radius"
+    assert math.isclose(clearance((1.0, 0.05, 0.0), [inv]), -0.05), "inside the invader: negative"
+    assert clearance((0.0, 0.0, 0.0), []) == math.inf
+
+
+def test_an_older_invader_set_is_moved_on_to_the_states_time():
+    invs = Invs(t_s=1.0, invaders=[Inv((1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), 0.1)])
+    c = state_clearance(St(t_s=1.5, x=(0.0, 0.0, 0.0)), invs)
+    assert c is not None and math.isclose(c, 0.4), f"the invader moved 0.5 m toward the arm: clearance {c}"
+
+
+def test_invaders_of_another_plants_clock_say_nothing_about_a_state():
+    invs = Invs(t_s=400.0, invaders=[Inv((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.1)])
+    assert state_clearance(St(t_s=400.0 - 2 * OTHER_CLOCK_S, x=(0.0, 0.0, 0.0)), invs) is None
+    assert state_clearance(St(t_s=400.0, x=(0.0, 0.0, 0.0)), invs) is not None
