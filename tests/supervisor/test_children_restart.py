@@ -63,3 +63,49 @@ async def test_a_plant_that_exits_0_has_finished_its_duration_and_is_not_restart
         assert len(runs.read_text().splitlines()) == 1, "started once"
     finally:
         await children.stop_all(["plant"])
+
+
+# A service that takes 1.5 s to start (a slow machine importing numpy and zenoh), then stays up.
+SLOW_START = """
+import signal, sys, time
+signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+time.sleep(1.5)
+print("slow ready", flush=True)
+time.sleep(60)
+"""
+
+
+class _Monitor:
+    def __init__(self) -> None:
+        self.alive: dict[str, bool] = {}
+
+
+class _Sup:
+    def __init__(self) -> None:
+        self.monitor = _Monitor()
+
+
+@pytest.mark.asyncio
+async def test_a_restarted_child_slower_to_start_than_the_grace_is_not_killed_as_hung_but_a_silent_ready_one_is():
+    from marble.services.supervisor import _watchdog
+
+    children = Children()
+    sup = _Sup()
+    sup.monitor.alive["slow"] = False  # the old process's token went away when it was killed
+    stop = asyncio.Event()
+    start = asyncio.create_task(children.start(Child("slow", [sys.executable, "-c", SLOW_START],
+                                                     ready_timeout_s=30.0)))
+    watch = asyncio.create_task(_watchdog(sup, children, stop, grace_s=0.5))  # type: ignore[arg-type]
+    try:
+        await asyncio.wait_for(start, 20)  # took 1.5 s > grace, with the token still absent all along
+        proc = children.children["slow"].proc
+        assert proc is not None and proc.returncode is None, "a child still starting is not judged hung"
+        # ready now, and its token never comes: that one is hung, and is killed once the grace has passed
+        async with asyncio.timeout(5):
+            await proc.wait()
+        assert proc.returncode == -9, "a ready child without its token past the grace is killed"
+    finally:
+        stop.set()
+        children.stopping = True
+        await asyncio.gather(watch, return_exceptions=True)
+        await children.stop_all(["slow"])

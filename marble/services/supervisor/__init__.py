@@ -129,7 +129,11 @@ async def _task_loop(sup: Supervisor, stop: asyncio.Event) -> None:
 
 async def _watchdog(sup: Supervisor, children: Children, stop: asyncio.Event, grace_s: float = 1.5) -> None:
     """A child whose liveliness token vanished while its process lives is hung (its lease expired): kill it, and
-    the restart follows from its exit like any crash."""
+    the restart follows from its exit like any crash.
+
+    Only a process that reported ready is judged, and no earlier than ``grace_s`` after that: a restarted child
+    declares its token just before it says it is ready, and until then the token's absence is the old process's
+    (a restart that took longer than the grace on a slow machine was killed as hung, and the restart failed)."""
     gone_since: dict[str, float] = {}
     while not stop.is_set():
         await asyncio.sleep(0.25)
@@ -137,9 +141,10 @@ async def _watchdog(sup: Supervisor, children: Children, stop: asyncio.Event, gr
         for name, child in children.children.items():
             alive = sup.monitor.alive.get(name)
             running = child.proc is not None and child.proc.returncode is None
-            if alive is False and running and child.restart and not children.stopping:
-                gone_since.setdefault(name, now)
-                if now - gone_since[name] > grace_s:
+            ready_at = child.ready_at
+            if alive is False and running and ready_at is not None and child.restart and not children.stopping:
+                since = max(gone_since.setdefault(name, now), ready_at)
+                if now - since > grace_s:
                     print(f"supervisor: {name} lost its liveliness token {grace_s} s ago but still runs: "
                           "hung; killing it", flush=True)
                     children.kill(name)

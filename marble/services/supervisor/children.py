@@ -26,6 +26,7 @@ class Child:
     finished: bool = False  # a `finishes` child that exited 0 on its own
     recovery_s: list[float] = field(default_factory=list)
     ready_line: str = ""
+    ready_at: float | None = None  # monotonic time the current process reported ready (None while starting)
 
 
 class ChildError(RuntimeError):
@@ -52,6 +53,7 @@ class Children:
         await self._spawn(child)
 
     async def _spawn(self, child: Child) -> None:
+        child.ready_at = None
         child.proc = await asyncio.create_subprocess_exec(
             *child.argv,
             stdin=asyncio.subprocess.DEVNULL,
@@ -90,6 +92,7 @@ class Children:
                     print(f"[{child.name}] {line}", flush=True)
                 if not ready.done() and " ready" in line:
                     child.ready_line = line
+                    child.ready_at = time.monotonic()
                     ready.set_result(True)
             code = await proc.wait()
         finally:
