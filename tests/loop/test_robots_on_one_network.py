@@ -1,4 +1,8 @@
-"""Several robots on one zenoh network: one router, each robot a ``marble up --no-router`` on it."""
+"""Several robots on one zenoh network: one router, each robot a ``marble up --no-router`` on it.
+
+The robots run in lockstep: what is tested is the network (each robot its own loop, one router for all), and
+lockstep holds on any machine. Whether two 1 kHz robots fit in real time on a given machine is a benchmark's
+question (``benchmarks/robots.py``): on a slow day two robots in real time missed 25-45 % each here."""
 
 from __future__ import annotations
 
@@ -28,7 +32,7 @@ def up_argv(robot: str, router: str, tmp: Path, *more: str) -> list[str]:
 
 def test_two_robots_share_one_router_each_runs_its_own_loop_and_one_observer_sees_both(tmp_path):
     router_ep = f"tcp/127.0.0.1:{free_port()}"
-    router = subprocess.Popen([sys.executable, "-m", "services.router", "--listen", router_ep], cwd=ROOT,
+    router = subprocess.Popen([sys.executable, "-m", "marble.services.router", "--listen", router_ep], cwd=ROOT,
                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     assert router.stdout is not None
     assert router.stdout.readline().startswith(f"router ready on {router_ep}")
@@ -46,8 +50,8 @@ def test_two_robots_share_one_router_each_runs_its_own_loop_and_one_observer_see
     try:
         for robot in states:
             observer.subscribe(keys.state(robot), counter(robot))
-        procs = [subprocess.Popen(up_argv(robot, router_ep, tmp_path, "--duration", "4"), cwd=ROOT,
-                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        procs = [subprocess.Popen(up_argv(robot, router_ep, tmp_path, "--duration", "4", "--clock", "lockstep"),
+                                  cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
                  for robot in states]
         outs = [p.communicate(timeout=90)[0] for p in procs]
         for p, out in zip(procs, outs, strict=True):
@@ -68,6 +72,7 @@ def test_two_robots_share_one_router_each_runs_its_own_loop_and_one_observer_see
     for robot in states:
         r = json.loads((tmp_path / f"{robot}.json").read_text())
         assert r["cycles"] == 4000, f"{robot}: its own plant stepped once per period for 4 simulated seconds"
+        assert r["miss_rate"] == 0.0, f"{robot}: in lockstep every cycle is answered ({r['deadline_misses']})"
         assert r["collisions"] == 0, robot
         assert "router" not in r["restarts_by_service"], robot
         # one zenoh network: a client of the one router gets every robot's states, through it
@@ -81,6 +86,6 @@ def test_no_router_without_a_router_listening_says_what_to_do_and_starts_nothing
                           text=True, timeout=60)
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert f"no router is listening at {router_ep}" in proc.stderr
-    assert "python -m services.router --listen" in proc.stderr, "the message says how to start one"
+    assert "python -m marble.services.router --listen" in proc.stderr, "the message says how to start one"
     assert not (tmp_path / "logs-arm1").exists(), "no service was started"
     assert time.monotonic() - t < 30
