@@ -9,7 +9,7 @@ its real-time state callback cannot run while that holds the GIL. For reach comm
 - the compile: ``to_point_field`` (plain floats) against ``PointField.of(to_field(cmd))`` (the numpy route);
 - the K and B checks: the pivoted LDL^T of ``marble.messages.validate`` against ``numpy.linalg.eigvalsh``.
 
-In the running loop the same work takes ~3x longer (cold caches): see the README's Performance section.
+In the running loop the same work takes ~3x longer (cold caches): see docs/performance.md.
 
     .venv/bin/python benchmarks/command.py [--repeat 2000]
 """

@@ -1,6 +1,6 @@
 """Fault injection on the running system (real time at 500 Hz, processes on a private router port).
 
-The expected behaviour is written down in the README's "Operations" section; each test checks one paragraph:
+The expected behaviour is written down in docs/operations.md; each test checks one paragraph:
 
 * a killed child of ``marble up`` (each axis worker, the perception stub, the plant, the router) is restarted by
   the supervisor while the rest stays safe, and motion resumes; the time to recover is measured and reported;
