@@ -51,6 +51,10 @@ RUNTIME_DEFAULT = ("(rx: (handover: net), acc: (handover: net), tx: (handover: n
 # sometimes carried no data at all (tests/runtime, about half the runs), so with --lowlatency only the receive
 # runtime is narrowed to one worker
 RUNTIME_LOWLATENCY = "(rx: (worker_threads: 1))"
+# A router forwards: on one thread, the task that reads a link is also the one that must drain the transmit queue it
+# fills, so a message of more than two batches (~128 KiB, fragmented) was dropped on the way through (a 180 KB
+# command reached no axis). It carries none of the loop's traffic (that flows peer to peer): zenoh's own runtimes.
+RUNTIME_ROUTER = "()"
 _T = TypeVar("_T", bound="_Declared")
 
 
@@ -319,7 +323,8 @@ def open_bus(config: BusConfig) -> ZenohBus:
     # that moment, so child processes (marble up's services) choose for themselves instead of inheriting it.
     ours = "ZENOH_RUNTIME" not in os.environ
     if ours:
-        os.environ["ZENOH_RUNTIME"] = RUNTIME_LOWLATENCY if config.lowlatency else RUNTIME_DEFAULT
+        os.environ["ZENOH_RUNTIME"] = (RUNTIME_ROUTER if config.mode == "router"
+                                       else RUNTIME_LOWLATENCY if config.lowlatency else RUNTIME_DEFAULT)
     try:
         session = zenoh.open(zenoh_config(config))
     except zenoh.ZError as exc:
