@@ -173,7 +173,7 @@ class MarbleUp:
 
     def child(self, name: str) -> psutil.Process:
         """The live child process serving ``name`` (router, plant, perception, axis0..2)."""
-        module = "marble.services.axis" if name.startswith("axis") else f"services.{name}"
+        module = "marble.services.axis" if name.startswith("axis") else f"marble.services.{name}"
         for p in psutil.Process(self.proc.pid).children(recursive=True):
             with contextlib.suppress(psutil.Error):
                 cmd = p.cmdline()
