@@ -18,6 +18,12 @@ on the machine affects them alike. Baselines, before and after the runs:
 
     .venv/bin/python benchmarks/loop.py --rates 500,1000,2000 --duration 10
     .venv/bin/python benchmarks/loop.py --rates 1000 --variants default,lowlatency,fifo,lowlatency+fifo --repeat 2
+
+A/B against another commit in the same run: make a clone with its own venv, then name it with ``--tree``; every
+(rate, variant) runs once per tree, interleaved (this tree is ``this``):
+
+    d=$(mktemp -d) && git clone -q . $d && git -C $d checkout -q REV && (cd $d && scripts/setup)
+    .venv/bin/python benchmarks/loop.py --rates 1000 --duration 20 --repeat 3 --tree before=$d
 """
 
 from __future__ import annotations
@@ -53,13 +59,13 @@ VARIANTS: dict[str, tuple[list[str], dict[str, str]]] = {
 
 
 def run_loop(rate: float, duration: float, extra: list[str], port: int,
-             env: dict[str, str] | None = None) -> dict[str, object]:
+             env: dict[str, str] | None = None, tree: Path = ROOT) -> dict[str, object]:
     with tempfile.TemporaryDirectory() as tmp:
         report = Path(tmp) / "report.json"
-        argv = [str(ROOT / ".venv/bin/marble"), "up", "--duration", str(duration), "--rate", str(rate), "--quiet",
+        argv = [str(tree / ".venv/bin/marble"), "up", "--duration", str(duration), "--rate", str(rate), "--quiet",
                 "--no-dashboard", "--report", str(report), "--router", f"tcp/127.0.0.1:{port}",
                 "--log-dir", str(Path(tmp) / "logs"), *extra]
-        proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT,
+        proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, cwd=tree,
                                 env={**os.environ, **(env or {})})
         cpu = TreeCpu(proc.pid)
         while proc.poll() is None:
@@ -88,7 +94,15 @@ def main() -> int:
     parser.add_argument("--cyclic-seconds", type=float, default=10.0, help="length of each cyclic-floor run")
     parser.add_argument("--port", type=int, default=17600)
     parser.add_argument("--json", type=Path, default=None, help="also write all results here")
+    parser.add_argument("--tree", action="append", default=[], metavar="NAME=DIR",
+                        help="also run the marble of another checkout (with its own .venv), interleaved")
     args = parser.parse_args()
+    trees = {"this": ROOT}
+    for spec in args.tree:
+        name, _, path = spec.partition("=")
+        if not path or not (Path(path) / ".venv/bin/marble").exists():
+            parser.error(f"--tree {spec!r}: expected NAME=DIR with DIR/.venv/bin/marble (run scripts/setup there)")
+        trees[name] = Path(path).resolve()
     from cyclic import describe, run_cyclic
     from pingpong import run_pingpong
 
@@ -118,13 +132,15 @@ def main() -> int:
     for rep in range(args.repeat):
         for rate in rates:
             for v in variants:
-                print(f"run {rep + 1}/{args.repeat}: {rate:g} Hz, {v}, {args.duration:g} s ...", flush=True)
-                extra, env = VARIANTS[v]
-                t0, st0 = time.monotonic(), steal_ticks()
-                r = run_loop(rate, args.duration, extra, args.port, env)
-                r["steal_pct"] = steal_percent(st0, time.monotonic() - t0)
-                r.update({"variant": v, "rate": rate, "repeat": rep})
-                results.append(r)
+                for tree_name, tree in trees.items():
+                    label = v if len(trees) == 1 else f"{v}@{tree_name}"
+                    print(f"run {rep + 1}/{args.repeat}: {rate:g} Hz, {label}, {args.duration:g} s ...", flush=True)
+                    extra, env = VARIANTS[v]
+                    t0, st0 = time.monotonic(), steal_ticks()
+                    r = run_loop(rate, args.duration, extra, args.port, env, tree)
+                    r["steal_pct"] = steal_percent(st0, time.monotonic() - t0)
+                    r.update({"variant": label, "rate": rate, "repeat": rep})
+                    results.append(r)
     base_after = run_pingpong(args.pingpong_count, 200, False)
     paced_after = run_pingpong(args.pingpong_count, 200, False, period_s=1.0 / rates[0])
     paced_loop.append(run_pingpong(args.pingpong_count, 200, period_s=1.0 / rates[0], as_loop=True))
@@ -146,7 +162,7 @@ def main() -> int:
             print(f"{r['rate']:>6g} {r['variant']:<16} {r['error']}")
             continue
         lat = r["cycle_latency_us"]
-        cpu = " ".join(f"{k}={v}" for k, v in r["cpu_percent"].items())
+        cpu = " ".join(f"{k}={v}" for k, v in r["cpu_percent"].items()) + f" total={sum(r['cpu_percent'].values()):.1f}"
         print(f"{r['rate']:>6g} {r['variant']:<16} {100 * r['miss_rate']:>8.3f} {lat['p50']:>7.0f} {lat['p99']:>7.0f} "
               f"{lat['p999']:>7.0f} {lat['max']:>7.0f} {lat['p50'] / rtt:>7.2f} {lat['p50'] / rtt_paced:>6.2f} "
               f"{lat['p50'] / rtt_loop:>6.2f} {lat['p50'] / rtt_shape:>6.2f} {r['steal_pct']:>6.2f}  {cpu}")

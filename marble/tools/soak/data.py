@@ -25,7 +25,7 @@ def service_name(cmdline: Sequence[str]) -> str | None:
             module = cmd[i + 1]
             if module == "marble":
                 return "supervisor"
-            name = module.removeprefix("marble.services.")
+            name = module.removeprefix("marble.").removeprefix("services.")  # also a tree from before 0.1's move
             if name == "axis" and "--axis" in cmd[i:-1]:
                 name += cmd[cmd.index("--axis", i) + 1]
             return name
