@@ -11,7 +11,6 @@ from the host taking the vCPU away (steal time), and they bound the miss rate a 
 from __future__ import annotations
 
 import argparse
-import gc
 import json
 import os
 import subprocess
@@ -24,33 +23,9 @@ _ROOT = Path(__file__).resolve().parent.parent
 if str(_ROOT) not in sys.path:
     sys.path.insert(0, str(_ROOT))
 sys.path.insert(0, str(_ROOT / "benchmarks"))
-from machine import nearest_rank, steal_percent, steal_ticks  # noqa: E402
+from machine import steal_percent, steal_ticks  # noqa: E402
 
-
-def _measure(rate: float, seconds: float, priority: int) -> dict[str, Any]:
-    from marble.runtime.service import hold_cpu_wake_latency, try_realtime
-
-    scheduling = f"{try_realtime(priority)}, {hold_cpu_wake_latency()}"
-    gc.disable()
-    h = 1.0 / rate
-    n = round(seconds * rate)
-    late = [0.0] * n
-    t0 = time.perf_counter()
-    for k in range(n):
-        tick = t0 + (k + 1) * h
-        pause = tick - time.perf_counter()
-        if pause > 0:
-            time.sleep(pause)
-        late[k] = time.perf_counter() - tick
-    xs = sorted(late)
-
-    def q(p: float) -> float:
-        return nearest_rank(xs, p) * 1e6
-
-    missed = sum(1 for x in late if x > h)
-    return {"rate": rate, "seconds": seconds, "ticks": n, "scheduling": scheduling,
-            "late_p50_us": q(0.5), "late_p99_us": q(0.99), "late_p999_us": q(0.999), "late_max_us": xs[-1] * 1e6,
-            "missed": missed, "miss_rate": missed / n}
+from marble.tools.doctor.probe import cyclic as _measure  # noqa: E402  (marble doctor's floor, the same code)
 
 
 def run_cyclic(rate: float = 1000.0, seconds: float = 10.0, priority: int = 50) -> dict[str, Any]:

@@ -9,13 +9,14 @@ from collections.abc import Sequence
 
 from marble import __version__
 from marble.tools import impedance, schemas, status, up
+from marble.tools.doctor import command as doctor
 from marble.tools.experiment import command as experiment
 from marble.tools.plots import command as plots
 from marble.tools.soak import command as soak
 from marble.tools.wire import command as wire
 
 # The order of the subcommands in ``marble --help``.
-FEATURES = (up, status, impedance, schemas, plots, wire, soak, experiment)
+FEATURES = (up, status, doctor, impedance, schemas, plots, wire, soak, experiment)
 
 
 def build_parser() -> argparse.ArgumentParser:

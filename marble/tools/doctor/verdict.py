@@ -1,0 +1,59 @@
+"""Which rate a machine holds, from the floors measured at each candidate rate (pure: numbers in, numbers out)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+# A rate is held when the loop's bare shape misses at most this share of its periods ...
+MAX_SHAPE_MISS = 0.005
+# ... and its round trip's p99 leaves this share of the period for the work the loop does in it (marble's own
+# work per cycle: the plant's step, four decodes and encodes, the axis laws)
+MAX_SHAPE_P99_SHARE = 0.6
+
+
+@dataclass(frozen=True, slots=True)
+class Floor:
+    """The floors measured at one rate."""
+
+    rate_hz: float
+    cyclic_miss: float  # share of ticks a do-nothing real-time thread woke more than a period late
+    shape_miss: float  # share of paced round trips (1 ping, 3 pongs) longer than a period, or lost
+    shape_p50_us: float
+    shape_p99_us: float
+
+    @property
+    def period_us(self) -> float:
+        return 1e6 / self.rate_hz
+
+    @property
+    def holds(self) -> bool:
+        return self.shape_miss <= MAX_SHAPE_MISS and self.shape_p99_us <= MAX_SHAPE_P99_SHARE * self.period_us
+
+
+def best_rate(floors: Sequence[Floor]) -> Floor | None:
+    """The highest rate the machine holds, or None when it holds none of them."""
+    held = [f for f in floors if f.holds]
+    return max(held, key=lambda f: f.rate_hz) if held else None
+
+
+def expected_miss(floors: Sequence[Floor], rate_hz: float) -> float | None:
+    """The least miss rate a loop at ``rate_hz`` can expect here: the worse of the two floors measured at that
+    rate (None if it was not measured)."""
+    for f in floors:
+        if f.rate_hz == rate_hz:
+            return max(f.cyclic_miss, f.shape_miss)
+    return None
+
+
+def startup_warning(floors: Sequence[Floor], rate_hz: float, observed_miss: float, cycles: int,
+                    factor: float = 10.0, min_cycles: int = 2000) -> str | None:
+    """What ``marble up`` says when the first seconds miss far more than the machine's floor predicts."""
+    floor = expected_miss(floors, rate_hz)
+    if floor is None or cycles < min_cycles:
+        return None
+    if observed_miss > max(factor * floor, 0.01):
+        return (f"the loop missed {100 * observed_miss:.2f} % of its first {cycles} cycles at {rate_hz:g} Hz, "
+                f"{observed_miss / max(floor, 1e-6):.0f}x this machine's floor ({100 * floor:.3f} %): the machine "
+                "is busier than when it was measured, or the rate is too high for it (marble doctor; --rate auto)")
+    return None
