@@ -4,7 +4,7 @@
 #   docker build --network host -f deploy/Dockerfile -t marble .
 #
 # Layers, from the most to the least stable: the base, libGL, the user, the dependencies (rebuilt only when
-# the dependency list in pyproject.toml changes), the healthcheck, then marble itself (a small wheel, so a code
+# requirements.lock changes), the healthcheck, then marble itself (a small wheel, so a code
 # change rebuilds in seconds). Works with the classic builder of docker-compose v1 (no BuildKit-only syntax).
 ARG BASE_IMAGE=python:3.11-slim
 
@@ -14,9 +14,6 @@ ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
 RUN python3 -m venv /opt/buildenv && /opt/buildenv/bin/pip install --quiet "setuptools>=77" wheel
 WORKDIR /src
 COPY pyproject.toml README.md ./
-# Only the runtime dependencies (no test tools), as a requirements file: its content is what later layers key on.
-RUN python3 -c "import tomllib; d = tomllib.load(open('pyproject.toml', 'rb')); \
-print('\n'.join(d['project']['dependencies']))" > /requirements.txt
 COPY LICENSE ./
 COPY marble ./marble
 RUN /opt/buildenv/bin/pip wheel --quiet --no-deps --no-build-isolation --wheel-dir /wheels .
@@ -35,9 +32,10 @@ ENV VIRTUAL_ENV=/opt/marble \
     PYTHONDONTWRITEBYTECODE=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
-COPY --from=build /requirements.txt /opt/marble-requirements.txt
+# Only the runtime dependencies (no test tools), at the locked versions and hashes (scripts/lock writes the file).
+COPY requirements.lock /opt/marble-requirements.lock
 RUN python3 -m venv /opt/marble \
- && /opt/marble/bin/pip install --quiet --requirement /opt/marble-requirements.txt
+ && /opt/marble/bin/pip install --quiet --require-hashes --no-deps --requirement /opt/marble-requirements.lock
 COPY deploy/healthcheck.py /opt/marble-deploy/healthcheck.py
 COPY deploy/zenoh /opt/marble-deploy/zenoh
 COPY --from=build /wheels /tmp/wheels
