@@ -1,23 +1,37 @@
-"""Deadline monitoring: a missing effort is reused once, then the axis is braked; latencies are reported."""
+"""Deadline monitoring: what each period's axes got is counted (misses, brakes), latencies are reported.
+
+Which fallback an axis gets is decided by the pure cycle (tests/plant/test_plant_cycle.py); the monitor counts it.
+"""
 
 from marble.services.plant.deadline import DeadlineMonitor
 
+ON_TIME = ("effort", "effort", "effort")
 
-def test_a_missing_effort_is_reused_once_then_the_axis_is_braked_until_it_answers():
-    m = DeadlineMonitor(reuse=1)
-    assert m.close_cycle([True, True, True], 300.0) == ["effort"] * 3
-    assert m.close_cycle([True, False, True], None) == ["effort", "reuse", "effort"]
-    assert m.close_cycle([True, False, True], None) == ["effort", "brake", "effort"]
-    assert m.close_cycle([True, False, True], None)[1] == "brake"
-    assert m.close_cycle([True, True, True], 310.0)[1] == "effort", "an answer ends the brake"
-    assert m.missed == [0, 3, 0] and m.brake == [0, 2, 0] and m.cycles_missed == 3 and m.cycles == 5
-    assert abs(m.miss_rate - 0.6) < 1e-12
+
+def on_time_unless(*missing: bool) -> tuple[str, str, str]:
+    """Per axis: "effort", or "reuse" where ``missing`` says so."""
+    a, b, c = ("reuse" if m else "effort" for m in missing)
+    return (a, b, c)
+
+
+def test_misses_and_brakes_are_counted_per_axis_and_a_period_with_any_miss_is_a_missed_cycle():
+    m = DeadlineMonitor()
+    m.count_cycle(ON_TIME, 300.0)
+    m.count_cycle(("effort", "reuse", "effort"), None)
+    m.count_cycle(("effort", "brake", "effort"), None)
+    m.count_cycle(("effort", "brake", "brake"), None)
+    m.count_cycle(ON_TIME, 310.0)
+    assert m.on_time == [5, 2, 4], "an axis is on time in every period it answered"
+    assert m.missed == [0, 3, 1], "a reused and a braked period are both misses"
+    assert m.brake == [0, 2, 1], "only the braked periods count as brakes"
+    assert m.cycles_missed == 3 and m.cycles == 5, "a period with any miss is one missed cycle"
+    assert abs(m.miss_rate - 0.6) < 1e-12, "3 missed cycles in 5"
 
 
 def test_report_counts_late_separately_and_gives_latency_percentiles():
     m = DeadlineMonitor(window=100)
     for i in range(1000):
-        m.close_cycle([True, True, i % 100 != 0], float(200 + i % 100))
+        m.count_cycle(on_time_unless(False, False, i % 100 == 0), float(200 + i % 100))
         if i == 5:
             m.count_overrun()
     m.count_late(2)
@@ -35,7 +49,7 @@ def test_window_percentiles_equal_numpys_and_incomplete_cycles_are_left_out():
     m = DeadlineMonitor(window=500)
     lat = rng.gamma(4.0, 80.0, 1700)
     for i, x in enumerate(lat):
-        m.close_cycle([True, True, i % 7 != 0], None if i % 7 == 0 else float(x))
+        m.count_cycle(on_time_unless(False, False, i % 7 == 0), None if i % 7 == 0 else float(x))
     kept = np.array([x for i, x in enumerate(lat) if i % 7 != 0 and i >= 1700 - 500])
     w = m.window_latency()
     for got, p in ((w.p50, 50), (w.p99, 99), (w.p999, 99.9)):
@@ -55,7 +69,7 @@ def test_total_percentiles_equal_those_of_the_full_histogram():
     m = DeadlineMonitor()
     lat = np.concatenate([rng.gamma(4.0, 80.0, 20000), rng.uniform(900, 30000, 50)])
     for x in lat:
-        m.close_cycle([True, True, True], float(x))
+        m.count_cycle(ON_TIME, float(x))
     bins = np.minimum((lat / BIN_US).astype(int), 19999)
     cdf = np.cumsum(np.bincount(bins, minlength=20000))
     t = m.total_latency()

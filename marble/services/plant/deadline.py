@@ -1,17 +1,20 @@
 """Deadline monitoring at the axis rate (pure bookkeeping: no clock, no bus).
 
 Per period the plant publishes a state and waits, until the deadline, for the three efforts that answer it.
-An axis whose effort is not there is a *miss*: its previous effort is reused ``reuse`` times in a row, then
-the axis is braked. An effort that turns up after its deadline is counted *late*.
+An axis whose effort is not there is a *miss*. What the axis gets instead (a reuse or the brake) is decided by
+:func:`marble.services.plant.cycle.close_cycle`; this counts what it decided. An effort that turns up after its
+deadline is counted *late*.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from marble.messages import types as T
+from marble.services.plant.cycle import Action
 
 BIN_US = 5.0
 N_BINS = 20000  # 5 us bins up to 100 ms; later goes in the last bin
@@ -22,7 +25,6 @@ GROUP = 100  # bins per group: a quantile is found in the 200 group counts, then
 class DeadlineMonitor:
     n_axes: int = 3
     window: int = 1000
-    reuse: int = 1
     cycles: int = 0
     cycles_missed: int = 0
     overruns: int = 0
@@ -30,7 +32,6 @@ class DeadlineMonitor:
     missed: list[int] = field(default_factory=lambda: [0, 0, 0])
     late: list[int] = field(default_factory=lambda: [0, 0, 0])
     brake: list[int] = field(default_factory=lambda: [0, 0, 0])
-    consecutive: list[int] = field(default_factory=lambda: [0, 0, 0])
     _recent: np.ndarray = field(default_factory=lambda: np.full(1000, np.nan))
     _hist: np.ndarray = field(default_factory=lambda: np.zeros(N_BINS, dtype=np.int64))
     _groups: np.ndarray = field(default_factory=lambda: np.zeros(N_BINS // GROUP, dtype=np.int64))
@@ -40,30 +41,22 @@ class DeadlineMonitor:
     def __post_init__(self) -> None:
         self._recent = np.full(self.window, np.nan)
 
-    def close_cycle(self, arrived: list[bool], latency_us: float | None) -> list[str]:
-        """Account one period; returns per axis ``"effort"``, ``"reuse"`` or ``"brake"`` (what to apply)."""
-        actions = []
+    def count_cycle(self, actions: Sequence[Action], latency_us: float | None) -> None:
+        """Account one period, closed with ``actions`` (per axis ``"effort"``, ``"reuse"`` or ``"brake"``)."""
         any_miss = False
-        for i, ok in enumerate(arrived):
-            if ok:
+        for i, action in enumerate(actions):
+            if action == "effort":
                 self.on_time[i] += 1
-                self.consecutive[i] = 0
-                actions.append("effort")
                 continue
             any_miss = True
             self.missed[i] += 1
-            self.consecutive[i] += 1
-            if self.consecutive[i] <= self.reuse:
-                actions.append("reuse")
-            else:
+            if action == "brake":
                 self.brake[i] += 1
-                actions.append("brake")
         self.cycles_missed += any_miss
         self._recent[self.cycles % self.window] = latency_us if latency_us is not None else np.nan
         if latency_us is not None:
             self._add(latency_us)
         self.cycles += 1
-        return actions
 
     def late_latency(self, cycle: int, latency_us: float) -> None:
         """A missed cycle whose last effort came in after all: its latency counts too (else the percentiles would

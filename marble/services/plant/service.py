@@ -12,7 +12,8 @@ plant itself stalled: its ticks wake late, *overruns*) it catches up, and each c
 ``CATCH_UP_DEADLINE`` of a period from its state: the stall is counted once, as the plant's, instead of as a
 missed cycle of every axis per tick of the catch-up (and the axes are not braked for it). Lockstep: the next
 state goes out as soon as the step is done. A missing effort is reused once, then that axis is braked (joint
-damping, gravity held) until it answers again.
+damping, gravity held) until it answers again: that rule, and the state a period hands on, are the pure step of
+:mod:`marble.services.plant.cycle`; this module is the shell around it (bus, Exudyn plant, clock, threads).
 """
 
 from __future__ import annotations
@@ -29,13 +30,13 @@ import msgspec
 import numpy as np
 
 from marble.core import arm as arm_model
-from marble.core import scalar
 from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.boundary import Boundary, HotDecoder
 from marble.messages.codec import encode
 from marble.runtime.bus import Sample
 from marble.runtime.service import CommonConfig, ServiceShell
+from marble.services.plant.cycle import CycleParams, CycleState, close_cycle
 from marble.services.plant.deadline import DeadlineMonitor
 
 Clock = Literal["realtime", "lockstep"]
@@ -137,12 +138,37 @@ class EffortGather:
 
 
 class PlantLoop:
+    """The plant's shell: the bus, the Exudyn arm, the clock and the threads around the pure step
+    :func:`~marble.services.plant.cycle.close_cycle`, which holds the fallback rule and the state it carries.
+
+    Cycle k: ``_open(k)`` publishes state k and starts gathering its efforts. ``_close(k)`` hands what arrived to
+    ``close_cycle``, takes one plant step with the efforts it decided, and counts the period. A cycle closes exactly
+    once, under ``_cycle_lock``, whichever of these comes first: the last effort (``_on_complete``, on a bus thread),
+    the next tick (realtime), or the silence timeout (lockstep). ``_open_state`` is the state of the open cycle (None
+    between close and open). It is set before the publish, because the publish itself may close the cycle.
+
+    Lockstep chaining. In lockstep the callback that closes cycle k opens k+1 from the bus thread
+    (``_open_chain``): the axes' answers are the clock. With zenoh the answers to state k+1 arrive on another thread
+    and wait for the lock until the opener is done. A synchronous bus (the in-memory one: ``put`` runs every
+    subscriber before it returns) answers *inside* the publish instead: publish state k, the axes answer, the last
+    effort calls ``_on_complete(k)`` again on the same thread (the lock is re-entrant), and k is closed before
+    ``put`` returns. If that call opened k+1 itself, every period would nest one call deeper (a RecursionError
+    after ~1000 periods). So:
+
+    - ``_opening`` is True while ``_open_chain`` publishes. A close that finds it set is such a re-entry: it steps
+      the plant and leaves the next state to ``_open_chain``;
+    - ``_open_chain`` sees, once the publish is back, that the cycle it opened is closed already (``closed > k``)
+      and opens the next one in its loop: iteration, not recursion. (A ``_chain_next`` flag, set by the re-entered
+      close, used to say the same thing; ``closed > k`` says it without one.)
+    - ``_chain_ended`` is set once, when the callbacks stop chaining (the run is done, or stopping). It wakes the
+      silence watch in ``_run_lockstep``, which otherwise only checks the cycle count every ``look`` seconds.
+    """
+
     def __init__(self, config: PlantConfig, shell: ServiceShell) -> None:
         from marble.services.plant.model import ArmPlant, WallSpec  # exudyn lives there
 
         self.config = config
-        self.shell = shell
-        self.period_s = 1.0 / config.rate_hz
+        self.period_s = h = 1.0 / config.rate_hz
         wall = None
         if config.wall is not None:
             normal, offset, k = config.wall
@@ -151,38 +177,38 @@ class PlantLoop:
                 raise ValueError("the wall normal must be a non-zero vector")
             unit = (normal[0] / n, normal[1] / n, normal[2] / n)
             wall = WallSpec(normal=unit, offset_m=offset, stiffness_n_per_m=k)
-        self.plant = ArmPlant(config.arm, self.period_s, q0=config.q0, wall=wall)
-        self.monitor = DeadlineMonitor(reuse=config.reuse)
+        self.plant = ArmPlant(config.arm, h, q0=config.q0, wall=wall)
+        self.cycle = CycleState()
+        self._params = CycleParams(brake_damping=config.brake_damping, reuse=config.reuse, arm=config.arm)
+        self.monitor = DeadlineMonitor()
         self.gather = EffortGather(self.monitor, shell.boundary)
         self.rng = np.random.default_rng(config.noise_seed)
+        self.f_ext = (0.0, 0.0, 0.0)
         robot = shell.robot
         self._state_pub = shell.bus.publisher(keys.state(robot), realtime=True)
         self._observe_pub = shell.bus.publisher(keys.observe(robot))
         self._deadline_pub = shell.bus.publisher(keys.deadline(robot))
         self._sub = shell.bus.subscribe(keys.effort(robot, "*"), self.gather, realtime=True)
-        self.last_tau = [0.0, 0.0, 0.0]
-        self.cmd_seq = -1
-        self.applied_tau = (0.0, 0.0, 0.0)
-        self.f_ext = (0.0, 0.0, 0.0)
+        # fixed for the run, worked out here so that the loop only reads them
+        self._reports_every = max(1, round(config.rate_hz / 10))
+        self._observe_every = max(1, round(config.rate_hz / config.observe_rate_hz))
+        self._n_total = None if config.duration_s is None else round(config.duration_s * config.rate_hz)
+        # white noise of strength S: a force held for one period has variance S / h
+        self._noise_sigma = math.sqrt(config.noise_strength / h) if config.noise_strength > 0 else 0.0
+        self._cycle_lock = threading.RLock()
+        self._open_state: T.PlantState | None = None
+        self._t_pub = 0.0  # perf_counter when the open cycle's state went out
+        self._opening = False
+        self._chain_ended = threading.Event()
+        self._stopping = False
+        self.closed = 0  # cycles closed (= plant steps taken)
+        self.phase = "warming up"
         self.finished = threading.Event()
         self.failed: BaseException | None = None
-        self._cycle_lock = threading.RLock()  # one cycle closes once, whether by the last effort or the clock
-        self._opening = False
-        self._chain_next = False
-        self._chain_ended = threading.Event()  # lockstep: the callbacks stopped chaining (done or stopping)
-        self._open_k = -1
-        self._t_pub = 0.0
-        self.closed = 0  # cycles closed (= plant steps taken)
-        self._stopping = False
-        self._reports_every = 100
-        self._observe_every = 10
-        self._n_total: int | None = None
-        self._noise_sigma = 0.0
-        self.phase = "warming up"
 
-    def _publish_state(self, seq: int, observe: bool = True) -> float:
-        p = self.plant
-        msg = T.PlantState(
+    def _state_msg(self, seq: int) -> T.PlantState:
+        p, c = self.plant, self.cycle
+        return T.PlantState(
             seq=seq,
             t_s=float(p.t_s),
             stamp_s=time.time(),
@@ -192,40 +218,25 @@ class PlantLoop:
             v=tuple(p.v_ee.tolist()),
             f_contact=tuple(p.f_contact_world.tolist()),
             f_ext=self.f_ext,
-            cmd_seq=self.cmd_seq,
-            tau=self.applied_tau,
+            cmd_seq=c.cmd_seq,
+            tau=c.tau,
         )
-        payload = encode(msg)
-        t = time.perf_counter()
-        self._state_pub.put(payload)
-        if observe:
-            self._observe_pub.put(payload)
-        return t
+
+    def _report(self) -> None:
+        cfg = self.config
+        self._deadline_pub.put(encode(self.monitor.report(time.time(), self.plant.t_s, cfg.rate_hz, cfg.clock)))
 
     def warm_up(self, stop: threading.Event) -> bool:
         """Publish state 0 until every axis has answered it once (peer links take a moment to open)."""
         deadline = time.monotonic() + self.config.warmup_timeout_s
         self.gather.expect(0)
         while not stop.is_set() and time.monotonic() < deadline:
-            self._publish_state(0)
+            payload = encode(self._state_msg(0))
+            self._state_pub.put(payload)
+            self._observe_pub.put(payload)
             if self.gather.wait(0.05):
                 return True
         return False
-
-    def _apply(self, actions: list[str], arrived_tau: list[float | None]) -> list[float]:
-        tau = []
-        for i, action in enumerate(actions):
-            if action == "effort":
-                value = float(arrived_tau[i])  # type: ignore[arg-type]
-                self.last_tau[i] = value
-            elif action == "reuse":
-                value = self.last_tau[i]
-            else:  # brake: a damped stop that holds the arm's weight (the state is read only on this rare path)
-                q = tuple(self.plant.q.tolist())
-                qd_i = float(self.plant.qd[i])
-                value = -self.config.brake_damping[i] * qd_i + scalar.gravity_effort(q, i, self.config.arm)
-            tau.append(value if math.isfinite(value) else 0.0)
-        return tau
 
     def run(self, stop: threading.Event) -> None:
         try:
@@ -238,38 +249,39 @@ class PlantLoop:
     def _open(self, k: int) -> None:
         """Publish state k and start gathering the efforts that answer it (caller holds the cycle lock)."""
         self.gather.expect(k)
-        self._open_k = k
-        self._t_pub = self._publish_state(k, observe=k % self._observe_every == 0)
+        st = self._state_msg(k)
+        payload = encode(st)
+        self._open_state, self._t_pub = st, time.perf_counter()  # before the put, which may close the cycle
+        self._state_pub.put(payload)
+        if k % self._observe_every == 0:
+            self._observe_pub.put(payload)
 
     def _close(self, k: int) -> bool:
         """Apply what arrived for state k (fallbacks for the rest) and step; False if k is not open."""
-        if self._open_k != k:
+        st = self._open_state
+        if st is None or st.seq != k:
             return False
-        cfg = self.config
-        arrived, t_last = self.gather.take()
-        complete = all(t is not None for t in arrived)
-        latency = (t_last - self._t_pub) * 1e6 if complete else None
-        actions = self.monitor.close_cycle([t is not None for t in arrived], latency)
-        if not complete or self.gather.late_latencies:  # the rare path: no lock, no set, on a complete cycle
-            for seq, late_us in self.gather.owe(k, self._t_pub, {i for i, t in enumerate(arrived) if t is None}):
+        gather = self.gather
+        arrived, t_last = gather.take()
+        actions = close_cycle(self.cycle, arrived, gather.cmd_seq, st.q, st.qd, self._params)
+        complete = None not in arrived
+        self.monitor.count_cycle(actions, (t_last - self._t_pub) * 1e6 if complete else None)
+        if not complete or gather.late_latencies:  # the rare path: no lock, no set, on a complete cycle
+            for seq, late_us in gather.owe(k, self._t_pub, {i for i, t in enumerate(arrived) if t is None}):
                 self.monitor.late_latency(seq, late_us)
-        tau = self._apply(actions, arrived)
-        # a fallback effort (reused or braked) is no command's: with one, no command is in force this period
-        self.cmd_seq = min(self.gather.cmd_seq) if complete else -1
-        if self._noise_sigma:  # white noise of strength S: a force held for one period has variance S / h
-            if cfg.noise_direction is None:
+        if self._noise_sigma:
+            d = self.config.noise_direction
+            if d is None:
                 f = self.rng.normal(0.0, self._noise_sigma, 3)
                 self.f_ext = (float(f[0]), float(f[1]), float(f[2]))
             else:
                 a = float(self.rng.normal(0.0, self._noise_sigma))
-                d = cfg.noise_direction
                 self.f_ext = (a * d[0], a * d[1], a * d[2])
-        self.plant.step(tau, self.f_ext)
-        self.applied_tau = (tau[0], tau[1], tau[2])
-        self._open_k = -1
+        self.plant.step(self.cycle.tau, self.f_ext)
+        self._open_state = None
         self.closed = k + 1
         if self.closed % self._reports_every == 0:
-            self._deadline_pub.put(encode(self.monitor.report(time.time(), self.plant.t_s, cfg.rate_hz, cfg.clock)))
+            self._report()
         return True
 
     def _lockstep_more(self) -> bool:
@@ -277,16 +289,15 @@ class PlantLoop:
             self._n_total is None or self.closed < self._n_total)
 
     def _open_chain(self, k: int) -> None:
-        """Open state k; a bus that answers synchronously (the in-memory one) closes it inside the publish,
-        and then the next state is opened here rather than recursively."""
+        """Open state k, and the next one each time a synchronous bus closed it inside the publish (see the class
+        docstring); caller holds the cycle lock."""
         while True:
-            self._chain_next = False
             self._opening = True
             try:
                 self._open(k)
             finally:
                 self._opening = False
-            if not self._chain_next:
+            if self.closed <= k or not self._lockstep_more():  # still open: its last effort will close it
                 return
             k = self.closed
 
@@ -296,35 +307,28 @@ class PlantLoop:
             if not self._close(k):
                 return
             if self._lockstep_more():
-                if self._opening:  # re-entered from our own publish (synchronous bus)
-                    self._chain_next = True
-                else:
+                if not self._opening:  # else re-entered from our own publish: _open_chain opens the next
                     self._open_chain(self.closed)
                 return
         if self.config.clock == "lockstep":
             self._chain_ended.set()  # once, at the end: the watch thread must not be woken every cycle
 
     def _run(self, stop: threading.Event) -> None:
-        cfg, h = self.config, self.period_s
         if not self.warm_up(stop):
             self.phase = "warm-up timed out: running with brakes on silent axes"
         # the first deadline report (building it, and the first put on its key) took ~7 ms: pay that here, not
         # in the loop's 100th period
-        self._deadline_pub.put(encode(self.monitor.report(time.time(), self.plant.t_s, cfg.rate_hz, cfg.clock)))
+        self._report()
         self.phase = "running"
-        self._reports_every = max(1, round(cfg.rate_hz / 10))
-        self._observe_every = max(1, round(cfg.rate_hz / cfg.observe_rate_hz))
-        self._n_total = None if cfg.duration_s is None else round(cfg.duration_s * cfg.rate_hz)
-        self._noise_sigma = math.sqrt(cfg.noise_strength / h) if cfg.noise_strength > 0 else 0.0
         self.gather.on_complete = self._on_complete
-        if cfg.clock == "lockstep":
+        if self.config.clock == "lockstep":
             self._run_lockstep(stop)
         else:
             self._run_realtime(stop)
         self._stopping = True
         with self._cycle_lock:
             self.gather.on_complete = None
-        self._deadline_pub.put(encode(self.monitor.report(time.time(), self.plant.t_s, cfg.rate_hz, cfg.clock)))
+        self._report()
         self.phase = "finished"
         self.finished.set()
 
@@ -371,9 +375,9 @@ class PlantLoop:
                 before, since = self.closed, now
             elif now - since >= timeout and not self._done(stop):
                 with self._cycle_lock:  # nobody answered in time: fallbacks, then the next state
-                    if self.closed == before and self._open_k >= 0 and self._close(self._open_k) and not self._done(
-                        stop
-                    ):
+                    st = self._open_state
+                    if (self.closed == before and st is not None and self._close(st.seq)
+                            and not self._done(stop)):
                         self._open_chain(self.closed)
                 before, since = self.closed, time.monotonic()
 
