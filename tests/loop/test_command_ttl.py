@@ -3,16 +3,18 @@
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import msgspec
 import pytest
-from conftest import ROOT
 
 from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.codec import encode
 from marble.runtime import open_bus
 from marble.runtime.config import BusConfig, free_port
+
+ROOT = Path(__file__).resolve().parents[2]
 
 pytestmark = pytest.mark.integration
 
