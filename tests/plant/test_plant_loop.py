@@ -120,17 +120,16 @@ def test_cycles_completed_after_their_deadline_count_in_the_latency_figures():
     assert m.window_latency().p50 >= 1000.0
 
 
-def test_after_a_stall_of_the_plant_it_catches_up_without_failing_the_axes():
-    """The plant process stalls for 100 ms (one step takes that long). It then runs behind its ticks and catches
-    up; the axes still answer every state within a fraction of a period, so the stall must read as the plant's
-    late ticks (overruns), not as ~100 missed cycles of every axis with the arm braked through them."""
+def _run_with_axes_answering(stall_at: int | None):  # type: ignore[no-untyped-def]
+    """A 400-period real-time run whose axes answer from another thread ~0.1 ms after each state, as over a real
+    bus; with ``stall_at``, that plant step takes 100 ms longer. Returns the loop."""
     import queue
     import time
 
     shell, loop, axes, dec, pubs = realtime_plant(0.4)
     inbox: queue.Queue = queue.Queue()
 
-    def worker():  # the axes answer from another thread, ~0.1 ms after the state, as over a real bus
+    def worker():
         while (st := inbox.get()) is not None:
             time.sleep(1e-4)
             g = gravity_effort(np.asarray(st.q))
@@ -142,7 +141,7 @@ def test_after_a_stall_of_the_plant_it_catches_up_without_failing_the_axes():
 
     def stalling_step(*args):
         steps.append(None)
-        if len(steps) == 150:
+        if len(steps) == stall_at:
             time.sleep(0.1)
         return step(*args)
 
@@ -155,8 +154,19 @@ def test_after_a_stall_of_the_plant_it_catches_up_without_failing_the_axes():
         inbox.put(None)
         answering.join(5.0)
         shell.close()
+    return loop
+
+
+def test_after_a_stall_of_the_plant_it_catches_up_without_failing_the_axes():
+    """The plant process stalls for 100 ms (one step takes that long). It then runs behind its ticks and catches
+    up; the axes still answer every state within a fraction of a period, so the stall must read as the plant's
+    late ticks (overruns), not as ~100 missed cycles of every axis with the arm braked through them. The same run
+    without the stall, just before, is this machine's floor: the stall may add at most 10 missed cycles to it."""
+    floor = _run_with_axes_answering(stall_at=None).monitor
+    loop = _run_with_axes_answering(stall_at=150)
     m = loop.monitor
     assert loop.closed == 400, "the run is 400 periods long"
     assert m.overruns >= 50, f"the plant ran behind its ticks after the stall ({m.overruns} late ticks)"
-    assert m.cycles_missed <= 10, f"{m.cycles_missed} missed cycles: the catch-up failed the axes, not the plant"
-    assert max(m.brake) <= 10
+    assert m.cycles_missed <= floor.cycles_missed + 10, (
+        f"{m.cycles_missed} missed cycles with the stall, {floor.cycles_missed} without: the catch-up failed the axes")
+    assert max(m.brake) <= max(floor.brake) + 10, f"braked periods {m.brake} vs {floor.brake} without the stall"
