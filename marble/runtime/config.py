@@ -113,25 +113,13 @@ class BusConfig:
     def to_zenoh_json(self) -> dict[str, Any]:
         """The zenoh configuration as a JSON-able dict (`zenoh.Config.from_json5(json.dumps(...))`).
 
-        Gossip scouting is ON, and every peer listens (`listen_endpoints`). Measured on loopback with
-        multicast off, router + two peers that only `connect` to the router:
-        - gossip on, peers listening: the router tells each peer the other's locator, they open a direct
-          TCP link within ~1 s (`peers_zid()` lists each other). 200 KB published A->B moved ~1.4 KB over
-          the router's sockets: the data goes direct. After SIGKILL of the router the stream went on with
-          no gap; a restarted router was rejoined within ~1 s, and a peer started afterwards still found
-          the others.
-        - gossip off, or no listen endpoint on either peer: NO data at all between the two peers. zenoh
-          1.10.2 routers do not relay between two peers (no failover brokering); only clients are routed.
-        - one peer listening is enough (the other dials it); a client is always served through the router.
-        Multihop gossip is not needed: every peer is one hop from the router.
-
-        Shared memory is off: no gain for the ~100-B control messages, and its pool is not reclaimed.
+        Gossip scouting is ON and every peer listens (`listen_endpoints`): the router introduces the peers, which then
+        link directly, so the loop's data never crosses the router and survives its death (zenoh 1.10.2 routers do
+        not relay between two peers: with gossip off, or no peer listening, no data flows at all). Shared memory is
+        off: no gain for ~100-B messages. The measurements: docs/performance.md, "Why the code is as it is".
 
         Security settings appear only when set, so the default rendering has none. `config_file` is not
-        rendered: `zenoh_bus.zenoh_config` reads it and lays this dict over it, leaf by leaf. Measured with
-        1.10.2: a node with `users_file` refuses a session without a login or with a wrong password ("Unable
-        to connect"); with `enable_mtls` a certificate from another CA, or a plain tcp session, cannot open a
-        link; a link's certificate common name is known on both of its ends, a login only on the accepting end.
+        rendered: `zenoh_bus.zenoh_config` reads it and lays this dict over it, leaf by leaf.
         """
         retry = {
             "period_init_ms": RETRY_PERIOD_INIT_MS,

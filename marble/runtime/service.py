@@ -110,12 +110,9 @@ def hold_cpu_wake_latency(device: str = CPU_LATENCY_DEVICE) -> str:
     """Ask the kernel (PM QoS) for a CPU wake-up latency of 0 us for as long as this process lives; say what
     happened.
 
-    With the request held, an idle CPU polls instead of halting, so a thread woken by a timer or a packet runs
-    without first waiting for its CPU to come out of an idle state. That is what real-time Linux tuning
-    (cyclictest, PREEMPT_RT guides) does; the cost is idle CPUs that spin. Measured here (2 vCPUs, cpuidle
-    haltpoll): zenoh ping-pong at 1 kHz RTT p50 260 -> 162 us, p99 569 -> 293 us; the loop's cycle latency p50
-    ~400 -> ~280 us. Any process may hold one request; the kernel takes the smallest. Closing the file (the
-    process exiting) withdraws it."""
+    With the request held, an idle CPU polls instead of halting, so a woken thread runs without waiting for its CPU
+    to leave an idle state (as cyclictest does); the cost is idle CPUs that spin (figures: docs/performance.md,
+    "Why the code is as it is"). The kernel takes the smallest request; the process exiting withdraws it."""
     if device in _held_latency:
         return "CPU wake-up latency held at 0 us"
     try:

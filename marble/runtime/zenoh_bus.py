@@ -37,14 +37,8 @@ from marble.runtime.config import BusConfig
 log = logging.getLogger(__name__)
 
 _DROP_WAIT_S = 1.0
-# zenoh's tokio runtimes (ZENOH_RUNTIME, read once, when the first session opens): all five handed over to one
-# runtime with one worker thread. A sample then costs one wake-up: the thread that polls the socket runs the
-# callback and sends the answer itself, where zenoh's default runtimes (two receive workers, the socket's reactor
-# on the accept or network runtime, sends on the transmit runtime) wake three or four threads per message and
-# bounce the GIL between two receive threads. Measured at 1 kHz (marble up, 2 vCPUs; benchmarks/loop.py):
-# plant 64 -> 31-36 % of a core, each axis 18 -> 10-12 %, cycle latency p50 ~550 -> 230-290 us, p99 ~890 ->
-# 560-680 us. The cost: a slow callback holds up that process's other zenoh traffic, which marble's realtime
-# callbacks (tens of us) never do; the rest run on their own Python threads. A ZENOH_RUNTIME set by the user wins.
+# zenoh's runtimes (ZENOH_RUNTIME, read once per process) handed over to one thread: a sample costs one wake-up, not
+# three or four (figures: docs/performance.md, "Why the code is as it is"); a ZENOH_RUNTIME set by the user wins.
 RUNTIME_DEFAULT = ("(rx: (handover: net), acc: (handover: net), tx: (handover: net), app: (handover: net), "
                    "net: (worker_threads: 1))")
 # zenoh's low-latency transport reads its links in blocking tasks; on that single runtime thread a peer link then
