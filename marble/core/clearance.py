@@ -73,3 +73,33 @@ def state_clearance(st: EndPoint, inv: InvaderSet | None) -> float | None:
     if lead > OTHER_CLOCK_S:
         return None
     return clearance(st.x, inv.invaders, max(0.0, -lead))
+
+
+def closing_speeds(x: Vec, v: Vec, inv: Invader, dt_s: float = 0.0) -> tuple[float, float]:
+    """How fast the end-point and the invader close the gap between them (m/s, positive: closing), each by its own
+    motion: ``(u . v_arm, -u . v_invader)`` with ``u`` the unit vector from the end-point to the invader's centre
+    (moved on by ``dt_s``). Their sum is ``-d'(t)``, the rate at which the distance shrinks."""
+    p, w = inv.position, inv.velocity
+    c = (p[0] + w[0] * dt_s, p[1] + w[1] * dt_s, p[2] + w[2] * dt_s)
+    d = (c[0] - x[0], c[1] - x[1], c[2] - x[2])
+    n = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    if n == 0.0:
+        return 0.0, 0.0
+    u = (d[0] / n, d[1] / n, d[2] / n)
+    return (u[0] * v[0] + u[1] * v[1] + u[2] * v[2]), -(u[0] * w[0] + u[1] * w[1] + u[2] * w[2])
+
+
+class MovingEndPoint(EndPoint, Protocol):
+    @property
+    def v(self) -> Vec: ...
+
+
+def collision_cause(st: MovingEndPoint, inv: InvaderSet) -> str:
+    """Who moved into whom at a collision: ``"arm"`` when the end-point closed the gap faster than the invader did
+    (a control failure: the field should have kept it out), ``"invader"`` when the invader came at the arm faster
+    than the arm moved toward it (no controller avoids an invader that runs into a stopped or braked arm)."""
+    lead = inv.t_s - st.t_s
+    dt = max(0.0, -lead)
+    nearest = min(inv.invaders, key=lambda i: clearance(st.x, [i], dt))
+    arm, invader = closing_speeds(st.x, st.v, nearest, dt)
+    return "arm" if arm > invader else "invader"

@@ -5,7 +5,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from marble.core.clearance import OTHER_CLOCK_S, clearance, clearance_np, state_clearance
+from marble.core.clearance import (
+    OTHER_CLOCK_S,
+    clearance,
+    clearance_np,
+    closing_speeds,
+    collision_cause,
+    state_clearance,
+)
 
 
 @dataclass(frozen=True)
@@ -55,3 +62,29 @@ def test_invaders_of_another_plants_clock_say_nothing_about_a_state():
     invs = Invs(t_s=400.0, invaders=[Inv((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.1)])
     assert state_clearance(St(t_s=400.0 - 2 * OTHER_CLOCK_S, x=(0.0, 0.0, 0.0)), invs) is None
     assert state_clearance(St(t_s=400.0, x=(0.0, 0.0, 0.0)), invs) is not None
+
+
+@dataclass(frozen=True)
+class Moving:
+    t_s: float
+    x: tuple[float, float, float]
+    v: tuple[float, float, float]
+
+
+def test_closing_speeds_split_the_shrinking_distance_between_the_arm_and_the_invader():
+    inv = Inv((1.0, 0.0, 0.0), (-0.3, 0.0, 0.0), 0.1)
+    arm, invader = closing_speeds((0.0, 0.0, 0.0), (0.2, 0.5, 0.0), inv)
+    assert math.isclose(arm, 0.2) and math.isclose(invader, 0.3), "only the motion along the line between counts"
+    assert math.isclose(arm + invader, 0.5), "together: the rate at which the distance shrinks"
+
+
+def test_an_arm_driven_into_a_still_invader_is_the_arms_collision_and_an_invader_hitting_a_still_arm_is_not():
+    still = Invs(t_s=1.0, invaders=[Inv((0.5, 0.0, 0.0), (0.0, 0.0, 0.0), 0.1)])
+    moving = Invs(t_s=1.0, invaders=[Inv((0.5, 0.0, 0.0), (-0.4, 0.0, 0.0), 0.1)])
+    assert collision_cause(Moving(1.0, (0.41, 0.0, 0.0), (0.3, 0.0, 0.0)), still) == "arm"
+    assert collision_cause(Moving(1.0, (0.41, 0.0, 0.0), (0.0, 0.0, 0.0)), moving) == "invader", \
+        "a braked arm at rest cannot avoid an invader that runs into it"
+    assert collision_cause(Moving(1.0, (0.41, 0.0, 0.0), (-0.1, 0.0, 0.0)), moving) == "invader", \
+        "an arm backing away is not the cause"
+    assert collision_cause(Moving(1.0, (0.41, 0.0, 0.0), (0.5, 0.0, 0.0)), moving) == "arm", \
+        "an arm that closes faster than the invader is"
