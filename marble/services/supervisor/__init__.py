@@ -26,7 +26,7 @@ from marble.runtime.bridge import AsyncSubscription
 from marble.runtime.service import ServiceShell
 from marble.services.supervisor.children import Children
 from marble.services.supervisor.embedded import child_bus_args, report, router_child, service_children, summary_text
-from marble.services.supervisor.supervisor import TASK_QUEUE, Supervisor, SupervisorConfig
+from marble.services.supervisor.supervisor import TASK_QUEUE, Supervisor, SupervisorConfig, Wake
 
 __all__ = ["TASK_QUEUE", "Supervisor", "SupervisorConfig", "child_bus_args", "main", "report", "router_child", "run",
            "service_children", "summary_text"]
@@ -104,9 +104,26 @@ async def run(config: SupervisorConfig) -> dict[str, object]:
 
 
 async def _policy_loop(sup: Supervisor, stop: asyncio.Event) -> None:
-    while not stop.is_set():
-        sup.command()
-        await asyncio.sleep(0.002)
+    """One policy step per new observed state (~100 Hz): the monitor wakes this loop from the bus thread, and the
+    step decides whether a command is due. No polling: without states it sleeps until the stop wakes it."""
+    wake = sup.wake
+    wake.open(asyncio.get_running_loop())
+    wake.set()  # a state that came before the loop did
+    stopping = asyncio.create_task(_wake_on(stop, wake))
+    try:
+        while True:
+            await wake.wait()
+            if stop.is_set():
+                return
+            sup.command()
+    finally:
+        stopping.cancel()
+        wake.close()
+
+
+async def _wake_on(stop: asyncio.Event, wake: Wake) -> None:
+    await stop.wait()
+    wake.set()
 
 
 async def _health_loop(shell: ServiceShell, sup: Supervisor, stop: asyncio.Event) -> None:

@@ -1,7 +1,8 @@
 """What the supervisor watches, fed by bus callbacks: states, invaders, deadline reports, error reports,
 liveliness.
 
-Bus callbacks only decode and update plain fields (cheap, no asyncio); the supervisor's loop reads them. Every
+Bus callbacks only decode and update plain fields (cheap, no asyncio); the supervisor's loop reads them, woken
+by ``on_state`` (called on the bus thread after each new state is stored). Every
 sample is decoded through the supervisor's boundary: one that fails is counted, reported on the error key and
 dropped, and the last good value stays. Run figures for the report (top speed against the energy bound,
 clearance, collisions, the largest interface force, rejected messages of every service) are accumulated here.
@@ -13,6 +14,7 @@ import math
 import threading
 import time
 from collections import OrderedDict
+from collections.abc import Callable
 
 from marble.core.clearance import state_clearance
 from marble.messages import types as T
@@ -27,7 +29,9 @@ KEPT_VIOLATIONS = 5
 
 
 class Monitor:
-    def __init__(self, boundary: Boundary | None = None, envelope: Envelope = Envelope()) -> None:
+    def __init__(self, boundary: Boundary | None = None, envelope: Envelope = Envelope(),
+                 on_state: Callable[[], None] | None = None) -> None:
+        self._on_state = on_state
         self.boundary = boundary if boundary is not None else Boundary("supervisor")
         self._state_dec = HotDecoder(self.boundary, T.PlantState)
         self._inv_dec = Decoder(T.Invaders, lambda m: check_invaders(m, envelope, time.time()))
@@ -96,6 +100,8 @@ class Monitor:
             if hit and not self._in_collision:
                 self.collisions += 1
             self._in_collision = hit
+        if self._on_state is not None:
+            self._on_state()
 
     def on_invaders(self, sample: Sample) -> None:
         inv = self.boundary.decode(self._inv_dec, sample.key, sample.payload, sample.encoding)

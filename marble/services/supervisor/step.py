@@ -1,0 +1,258 @@
+"""The supervisor's policy step, pure: ``step(state, inputs, params) -> (state, output)`` (no bus, no clock).
+
+Inputs are the latest observations (plant state, invaders, deadline report), the client's task and the wall
+clock; the state is everything the supervisor remembers between steps (the target it is after and since when it
+has settled there, the safe mode and what ends it, the time of the last command, the counters); the output is the
+impedance command to publish with its a-priori speed bound, or none when no command is due, and the events to
+say. The shell (:class:`marble.services.supervisor.supervisor.Supervisor`) holds the state, reads the inputs,
+publishes and prints.
+
+A command is due when ``command_period_s`` of simulated time has passed since the last one (the plant's clock,
+so a lockstep run re-commands at the same simulated instants as a real-time one); a plant whose clock went back
+was restarted, and is commanded at once. At each command, in this order:
+
+* **deadlines**: ``safe_stop_brakes`` braked periods of one axis between two deadline reports stop safely; the
+  safe stop is left once no axis was braked for ``safe_release_s`` of wall time;
+* **interface force**: a measured ``|f_contact|`` above the envelope's limit stops safely (released the same way);
+* **targets**: near a target (``reach_tol_m``) and slow (``settle_speed_mps``) for ``settle_time_s`` of simulated
+  time reaches it; one not reached in ``target_timeout_s`` is given up;
+* **command**: the safe stop, the hold task's or the reach (:mod:`.policy`); an own command outside the envelope
+  (the first line, a little stricter on speed than the axes) is replaced by the safe stop.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+
+import msgspec
+import numpy as np
+
+from marble.messages import types as T
+from marble.messages.validate import Envelope, Rejected, check_impedance, check_speed_bound
+from marble.services.supervisor import policy
+
+
+@dataclass(frozen=True, slots=True)
+class StepParams:
+    targets: tuple[T.Vec3, ...]
+    loop_targets: bool  # start again after the last target (soak)
+    until_done: bool  # report done once every target is reached
+    command_period_s: float  # simulated time between commands
+    reach_tol_m: float
+    settle_speed_mps: float
+    settle_time_s: float  # simulated
+    target_timeout_s: float  # simulated
+    safe_stop_brakes: int  # braked periods of one axis between two deadline reports that stop safely
+    safe_release_s: float  # wall time without a braked period (or a force over the limit) that ends the stop
+    policy: policy.PolicyParams
+    envelope: Envelope
+    envelope_speed_margin: float  # own commands are refused above this fraction of the speed limit
+    speed_envelope: Envelope = field(init=False)  # the envelope with that stricter speed limit
+
+    def __post_init__(self) -> None:
+        env = self.envelope
+        object.__setattr__(self, "speed_envelope", dataclasses.replace(
+            env, max_speed_mps=env.max_speed_mps * self.envelope_speed_margin))
+
+
+@dataclass(frozen=True, slots=True)
+class StepInputs:
+    observed: T.PlantState | None  # the latest observed plant state (marble/<robot>/observe)
+    invaders: T.Invaders | None
+    deadline: T.DeadlineReport | None
+    task: T.TaskCommand | None  # the client's task; None: the scenario's targets
+    now_s: float  # wall clock, s since the epoch: the command's stamp
+    monotonic_s: float  # steady wall clock, s: the safe stop's release timer
+
+
+@dataclass(slots=True)
+class SupervisorState:
+    """What the supervisor remembers between steps. :func:`step` returns a new one and never changes the one it is
+    given."""
+
+    seq: int = 0  # of the last command
+    last_cmd_t: float = -math.inf  # simulated time of the last command
+    target_index: int = 0
+    targets_reached: int = 0
+    target_started_t: float = 0.0  # simulated
+    settled_since: float | None = None  # simulated; None: not near and slow
+    done: bool = False  # every target reached (until_done)
+    safe_mode: bool = False
+    safe_stops: int = 0
+    last_brakes: tuple[int, int, int] | None = None  # braked periods per axis in the previous deadline report
+    healthy_since: float = 0.0  # monotonic: the last braked period or force over the limit
+    envelope_refusals: int = 0  # own commands replaced by a safe stop because they left the envelope
+    refusing: bool = False
+    safe_stop_lowered: int = 0  # safe stops whose invader hills were lowered or dropped to stay in the envelope
+    lowering: bool = False
+    mode: str = "starting"
+    choice: dict[str, float] = field(default_factory=dict)  # the hold task's impedance per eigen-axis (health)
+
+
+@dataclass(frozen=True, slots=True)
+class StepOutput:
+    command: T.ImpedanceCommand | None = None  # None: no command due
+    bound_mps: float = 0.0  # the command's a-priori speed bound
+    events: tuple[str, ...] = ()  # what to say, in order
+
+
+NOTHING = StepOutput()
+
+
+def current_target(s: SupervisorState, task: T.TaskCommand | None, p: StepParams) -> T.Vec3:
+    if task is not None:
+        return task.target
+    return p.targets[min(s.target_index, len(p.targets) - 1)]
+
+
+def step(state: SupervisorState, inputs: StepInputs, p: StepParams) -> tuple[SupervisorState, StepOutput]:
+    """One policy step: a command when ``command_period_s`` of simulated time has passed since the last."""
+    st = inputs.observed
+    if st is None:
+        return state, NOTHING
+    restarted = st.t_s < state.last_cmd_t  # a restarted plant: its clock starts again
+    if not restarted and st.t_s - state.last_cmd_t < p.command_period_s:
+        return state, NOTHING
+    s = dataclasses.replace(state, last_cmd_t=st.t_s)
+    if restarted:
+        s.target_started_t = st.t_s
+    events: list[str] = []
+    _check_deadlines(s, inputs.deadline, inputs.monotonic_s, p, events)
+    _check_interface_force(s, st, inputs.monotonic_s, p, events)
+    if inputs.task is None:
+        _advance_targets(s, st, p, events)
+    cmd, bound = _command(s, st, inputs, p, events)
+    return s, StepOutput(cmd, bound, tuple(events))
+
+
+def _check_deadlines(s: SupervisorState, dl: T.DeadlineReport | None, mono_s: float, p: StepParams,
+                     events: list[str]) -> None:
+    if dl is None:
+        return
+    if s.last_brakes is not None:
+        new_brakes = max(b - a for a, b in zip(s.last_brakes, dl.brake, strict=True))
+        if new_brakes >= p.safe_stop_brakes and not s.safe_mode:
+            s.safe_mode = True
+            s.safe_stops += 1
+            events.append(f"repeated deadline misses ({new_brakes} braked periods): safe stop")
+        if new_brakes > 0:
+            s.healthy_since = mono_s
+        elif s.safe_mode and mono_s - s.healthy_since > p.safe_release_s:
+            s.safe_mode = False
+            events.append("axes healthy again: resuming")
+    s.last_brakes = dl.brake
+
+
+def _check_interface_force(s: SupervisorState, st: T.PlantState, mono_s: float, p: StepParams,
+                           events: list[str]) -> None:
+    """Measured interface force above the envelope's limit: safe stop (released like a deadline one)."""
+    fc = st.f_contact
+    force = math.sqrt(fc[0] ** 2 + fc[1] ** 2 + fc[2] ** 2)
+    limit = p.envelope.max_interface_force_n
+    if force <= limit:
+        return
+    s.healthy_since = mono_s
+    if not s.safe_mode:
+        s.safe_mode = True
+        s.safe_stops += 1
+        events.append(f"interface force {force:.1f} N > {limit} N: safe stop")
+
+
+def _advance_targets(s: SupervisorState, st: T.PlantState, p: StepParams, events: list[str]) -> None:
+    if s.target_index >= len(p.targets):
+        return
+    target = p.targets[s.target_index]
+    near = math.dist(st.x, target) < p.reach_tol_m
+    slow = math.sqrt(sum(v * v for v in st.v)) < p.settle_speed_mps
+    if near and slow:
+        s.settled_since = st.t_s if s.settled_since is None else s.settled_since
+        if st.t_s - s.settled_since >= p.settle_time_s:
+            s.targets_reached += 1
+            _next_target(s, st.t_s, p)
+    else:
+        s.settled_since = None
+        if st.t_s - s.target_started_t > p.target_timeout_s:
+            events.append(f"target {s.target_index + 1} not reached in {p.target_timeout_s} s; moving on")
+            _next_target(s, st.t_s, p)
+
+
+def _next_target(s: SupervisorState, t_s: float, p: StepParams) -> None:
+    s.target_index += 1
+    s.settled_since = None
+    s.target_started_t = t_s
+    if s.target_index >= len(p.targets):
+        if p.loop_targets:
+            s.target_index = 0
+        elif p.until_done:
+            s.done = True
+
+
+def _command(s: SupervisorState, st: T.PlantState, inputs: StepInputs, p: StepParams,
+             events: list[str]) -> tuple[T.ImpedanceCommand, float]:
+    q, qd = np.asarray(st.q), np.asarray(st.qd)
+    pp = p.policy
+    s.seq += 1
+    now = inputs.now_s
+    invaders = list(inputs.invaders.invaders) if inputs.invaders is not None else []
+    task = inputs.task
+    if s.safe_mode:
+        s.mode = "safe_stop"
+        return _safe_stop(s, st, invaders, q, qd, now, p, events)
+    if task is not None and task.kind == "hold":
+        assert task.force_tol_n is not None and task.position_tol_m is not None  # check_task at decode
+        cmd, bound = policy.hold_command(
+            s.seq, now, task.target, q, qd, task.force_tol_n, task.position_tol_m, task.velocity_tol_mps, pp
+        )
+        s.choice = policy.describe_choice(cmd, q, pp)
+        s.mode = "hold"
+    else:
+        damping = None
+        if task is not None and task.kind in ("manipulate", "transport"):
+            damping = policy.static_rule_damping(task)
+        cmd, bound = policy.reach_command(s.seq, now, current_target(s, task, p), invaders, q, qd, pp, damping,
+                                          label=f"reach target {s.target_index + 1}")
+        s.mode = "reach"
+    if _within_envelope(s, cmd, bound, now, p, events):
+        return cmd, bound
+    s.mode = "safe_stop (envelope)"
+    return _safe_stop(s, st, invaders, q, qd, now, p, events)
+
+
+def _within_envelope(s: SupervisorState, cmd: T.ImpedanceCommand, bound: float, now: float, p: StepParams,
+                     events: list[str]) -> bool:
+    """First line of the safety envelope: what fails here the axis workers would refuse."""
+    try:
+        check_impedance(cmd, p.envelope, now, p.policy.arm)
+        check_speed_bound(cmd, bound, p.speed_envelope)
+    except Rejected as exc:
+        s.envelope_refusals += 1
+        if not s.refusing:
+            events.append(f"own command outside the envelope, safe stop instead: {exc}")
+        s.refusing = True
+        return False
+    s.refusing = False
+    return True
+
+
+def _safe_stop(s: SupervisorState, st: T.PlantState, invaders: list[T.Invader], q: np.ndarray, qd: np.ndarray,
+               now: float, p: StepParams, events: list[str]) -> tuple[T.ImpedanceCommand, float]:
+    """The safe stop and its energy bound, within the first line's speed limit like any own command: where the
+    invaders' hills would allow too much, they are lowered (or dropped) and that is counted and said."""
+    pp = p.policy
+    limit = p.speed_envelope.max_speed_mps
+    cmd, bound, lowered = policy.bounded_safe_stop(s.seq, now, st.x, q, qd, pp, invaders, limit)
+    why = f"its hills would allow more than {limit:.3f} m/s"
+    try:
+        check_impedance(cmd, p.envelope, now, pp.arm)
+    except Rejected as exc:  # e.g. hills taller than the envelope allows: damping alone always passes
+        cmd = msgspec.structs.replace(cmd, fields=[])
+        bound, lowered, why = policy.command_bound(cmd, q, qd, pp), True, str(exc)
+    if lowered:
+        s.safe_stop_lowered += 1
+        if not s.lowering:
+            kept = "hills lowered" if cmd.fields else "without hills"
+            events.append(f"safe stop {kept} ({why}); its bound is {bound:.3f} m/s")
+    s.lowering = lowered
+    return cmd, bound
