@@ -182,3 +182,8 @@ def test_open_bus_is_defined_once():
             for node in ast.walk(ast.parse(p.read_text()))
             if isinstance(node, ast.FunctionDef) and node.name == "open_bus"]
     assert defs == ["marble/runtime/zenoh_bus.py"], defs
+
+
+def test_bus_threads_reach_asyncio_through_the_one_bridge():
+    users = [str(p.relative_to(ROOT)) for p in SOURCES if "call_soon_threadsafe" in p.read_text()]
+    assert users == ["marble/runtime/bridge.py"], f"call_soon_threadsafe in {users}: use marble.runtime.bridge"

@@ -11,6 +11,8 @@ context manager so the subscription is undeclared before the loop goes away:
 
 On exit the subscription is closed first (after which no callback runs, see `Subscription.close`), so no
 callback can touch a closed loop ("Event loop is closed" on a zenoh thread).
+
+`Wake` is the keep-latest twin: no samples, only "something new arrived", coalesced until the loop takes it.
 """
 
 from __future__ import annotations
@@ -145,3 +147,44 @@ async def wait_liveliness(bus: Bus, key_expr: str, *, alive: bool = True, timeou
             return await found
     finally:
         watch.close()
+
+
+class Wake:
+    """A keep-latest wake-up from bus threads into asyncio: ``set()`` from any thread (a zenoh thread, or the event
+    loop's own when the in-memory bus delivers synchronously), ``await wait()`` on the loop.
+
+    For inputs whose newest value is all that matters (the supervisor's observed states): several sets before the
+    loop runs are one wake-up (one ``call_soon_threadsafe``, not one per sample)."""
+
+    def __init__(self) -> None:
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._event: asyncio.Event | None = None
+        self._pending = False  # a wake-up is on its way to the loop
+
+    def open(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._event = asyncio.Event()
+        self._pending = False
+        self._loop = loop
+
+    def close(self) -> None:
+        self._loop = None
+
+    def set(self) -> None:  # any thread
+        loop = self._loop
+        if loop is None or self._pending:
+            return
+        self._pending = True
+        try:
+            loop.call_soon_threadsafe(self._fire)
+        except RuntimeError:  # the loop closed under our feet: nobody left to wake
+            self._loop = None
+
+    def _fire(self) -> None:  # event loop
+        if self._event is not None:
+            self._event.set()
+
+    async def wait(self) -> None:
+        assert self._event is not None, "Wake.open() first"
+        await self._event.wait()
+        self._event.clear()
+        self._pending = False  # before the caller reads the monitor: a state stored after this wakes again

@@ -22,11 +22,11 @@ import sys
 import time
 
 from marble.messages import keys
-from marble.runtime.bridge import AsyncSubscription
+from marble.runtime.bridge import AsyncSubscription, Wake
 from marble.runtime.service import ServiceShell
 from marble.services.supervisor.children import Children
 from marble.services.supervisor.embedded import child_bus_args, report, router_child, service_children, summary_text
-from marble.services.supervisor.supervisor import TASK_QUEUE, Supervisor, SupervisorConfig, Wake
+from marble.services.supervisor.supervisor import TASK_QUEUE, Supervisor, SupervisorConfig
 
 __all__ = ["TASK_QUEUE", "Supervisor", "SupervisorConfig", "child_bus_args", "main", "report", "router_child", "run",
            "service_children", "summary_text"]

@@ -17,6 +17,7 @@ from marble.messages import types as T
 from marble.messages.boundary import peek_seq
 from marble.messages.codec import Decoder, encode
 from marble.messages.validate import Envelope, check_task
+from marble.runtime.bridge import Wake
 from marble.runtime.bus import Sample
 from marble.runtime.service import CommonConfig, ServiceShell
 from marble.services.supervisor import policy, step
@@ -55,47 +56,6 @@ class SupervisorConfig:
     envelope_speed_margin: float = 0.95  # refuse own commands above this fraction of the speed limit
     rt_cpus: str = ""  # pin the plant and the axes to these CPUs (e.g. "1")
     tls_dir: Path | None = None  # one certificate per role: each child connects as its role (identity.py)
-
-
-class Wake:
-    """Wakes the policy loop when a new observed state has arrived: ``set()`` from any thread (a zenoh thread, or
-    the event loop's own when the in-memory bus delivers synchronously), ``await wait()`` on the loop.
-
-    Keep-latest like the states themselves: the monitor holds only the newest, so several sets before the loop runs
-    are one wake-up (one ``call_soon_threadsafe``, not one per state)."""
-
-    def __init__(self) -> None:
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._event: asyncio.Event | None = None
-        self._pending = False  # a wake-up is on its way to the loop
-
-    def open(self, loop: asyncio.AbstractEventLoop) -> None:
-        self._event = asyncio.Event()
-        self._pending = False
-        self._loop = loop
-
-    def close(self) -> None:
-        self._loop = None
-
-    def set(self) -> None:  # any thread
-        loop = self._loop
-        if loop is None or self._pending:
-            return
-        self._pending = True
-        try:
-            loop.call_soon_threadsafe(self._fire)
-        except RuntimeError:  # the loop closed under our feet: nobody left to wake
-            self._loop = None
-
-    def _fire(self) -> None:  # event loop
-        if self._event is not None:
-            self._event.set()
-
-    async def wait(self) -> None:
-        assert self._event is not None, "Wake.open() first"
-        await self._event.wait()
-        self._event.clear()
-        self._pending = False  # before the caller reads the monitor: a state stored after this wakes again
 
 
 def step_params(config: SupervisorConfig) -> step.StepParams:
