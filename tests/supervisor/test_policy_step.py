@@ -216,3 +216,23 @@ def test_the_step_returns_a_new_state_and_leaves_the_one_it_was_given_alone():
     assert before == SupervisorState(), f"the given state is unchanged: {before}"
     again, out2 = step(before, StepInputs(st, None, None, None, WALL_S, WALL_S), params())
     assert again == after and out2 == out, "the same state and inputs give the same step"
+
+
+def test_a_stiff_hold_far_from_the_arm_reaches_the_target_first_and_then_holds_it():
+    """k = Ftol/Xtol = 1000 N/m at 0.46 m stores ~106 J: far beyond what the speed envelope allows. The task is not
+    refused and the arm not stopped: the supervisor reaches toward the target, then holds it with the optimum."""
+    q_far, q_near = (0.0, 0.3, 0.6), (0.9, 0.1, 0.45)
+    target = tuple(arm.forward_kinematics(np.asarray(q_near)).tolist())
+    assert math.dist(target, X) > 0.4, "the target is far from where the arm is"
+    task = T.TaskCommand(seq=1, stamp_s=WALL_S, kind="hold", target=target, force_tol_n=10.0,  # type: ignore[arg-type]
+                         position_tol_m=0.01)
+    run = Run(task=task)
+    far = run.at(0.0, q=q_far).command
+    assert far is not None and far.label == "reach, then hold" and far.x0 == target, far
+    assert any(isinstance(f, T.Valley) and f.centre == target for f in far.fields), "a valley at the task's target"
+    assert run.state.mode.startswith("hold (reaching") and run.state.envelope_refusals == 0, run.state
+    assert not run.state.safe_mode, "no safe stop: the task is being done"
+    near = run.at(1.0, q=q_near).command
+    assert near is not None and near.label == "hold" and run.state.mode == "hold", near
+    k = np.linalg.eigvalsh(np.asarray(near.stiffness))
+    assert k == pytest.approx([1000.0] * 3, rel=1e-9), "at the target: the optimal hold, k = Ftol/Xtol"

@@ -17,7 +17,9 @@ was restarted, and is commanded at once. At each command, in this order:
 * **targets**: near a target (``reach_tol_m``) and slow (``settle_speed_mps``) for ``settle_time_s`` of simulated
   time reaches it; one not reached in ``target_timeout_s`` is given up;
 * **command**: the safe stop, the hold task's or the reach (:mod:`.policy`); an own command outside the envelope
-  (the first line, a little stricter on speed than the axes) is replaced by the safe stop.
+  (the first line, a little stricter on speed than the axes) is replaced by the safe stop. A hold whose spring would
+  leave the envelope from where the arm is (a stiff hold far from its target stores more energy than the speed
+  limit allows) is a reach toward the target until the hold fits: a reach, then the optimal hold.
 """
 
 from __future__ import annotations
@@ -200,13 +202,21 @@ def _command(s: SupervisorState, st: T.PlantState, inputs: StepInputs, p: StepPa
     if s.safe_mode:
         s.mode = "safe_stop"
         return _safe_stop(s, st, invaders, q, qd, now, p, events)
+    hold = None
     if task is not None and task.kind == "hold":
         assert task.force_tol_n is not None and task.position_tol_m is not None  # check_task at decode
-        cmd, bound = policy.hold_command(
+        hold = policy.hold_command(
             s.seq, now, task.target, q, qd, task.force_tol_n, task.position_tol_m, task.velocity_tol_mps, pp
         )
+        if not _fits(*hold, now, p):  # too far for the hold's spring within the envelope: reach there first
+            hold = None
+    if hold is not None:
+        cmd, bound = hold
         s.choice = policy.describe_choice(cmd, q, pp)
         s.mode = "hold"
+    elif task is not None and task.kind == "hold":
+        cmd, bound = policy.reach_command(s.seq, now, task.target, invaders, q, qd, pp, label="reach, then hold")
+        s.mode = "hold (reaching the target first)"
     else:
         damping = None
         if task is not None and task.kind in ("manipulate", "transport"):
@@ -220,12 +230,25 @@ def _command(s: SupervisorState, st: T.PlantState, inputs: StepInputs, p: StepPa
     return _safe_stop(s, st, invaders, q, qd, now, p, events)
 
 
+def _fits(cmd: T.ImpedanceCommand, bound: float, now: float, p: StepParams) -> bool:
+    """Would the first line of the envelope let ``cmd`` out? (No counting, no saying: a plan's question.)"""
+    try:
+        _check(cmd, bound, now, p)
+    except Rejected:
+        return False
+    return True
+
+
+def _check(cmd: T.ImpedanceCommand, bound: float, now: float, p: StepParams) -> None:
+    check_impedance(cmd, p.envelope, now, p.policy.arm)
+    check_speed_bound(cmd, bound, p.speed_envelope)
+
+
 def _within_envelope(s: SupervisorState, cmd: T.ImpedanceCommand, bound: float, now: float, p: StepParams,
                      events: list[str]) -> bool:
     """First line of the safety envelope: what fails here the axis workers would refuse."""
     try:
-        check_impedance(cmd, p.envelope, now, p.policy.arm)
-        check_speed_bound(cmd, bound, p.speed_envelope)
+        _check(cmd, bound, now, p)
     except Rejected as exc:
         s.envelope_refusals += 1
         if not s.refusing:
