@@ -95,11 +95,42 @@ class MovingEndPoint(EndPoint, Protocol):
 
 
 def collision_cause(st: MovingEndPoint, inv: InvaderSet) -> str:
-    """Who moved into whom at a collision: ``"arm"`` when the end-point closed the gap faster than the invader did
-    (a control failure: the field should have kept it out), ``"invader"`` when the invader came at the arm faster
-    than the arm moved toward it (no controller avoids an invader that runs into a stopped or braked arm)."""
+    """Who moved into whom at a collision: ``"arm"`` when the end-point closed the gap at least as fast as the
+    invader did (a control failure: the field should have kept it out; a tie is judged strictly, as the arm's),
+    ``"invader"`` when the invader came at the arm faster than the arm moved toward it (no controller avoids an
+    invader that runs into a stopped or braked arm)."""
     lead = inv.t_s - st.t_s
     dt = max(0.0, -lead)
     nearest = min(inv.invaders, key=lambda i: clearance(st.x, [i], dt))
     arm, invader = closing_speeds(st.x, st.v, nearest, dt)
-    return "arm" if arm > invader else "invader"
+    return "arm" if arm >= invader else "invader"
+
+
+class CollisionCount:
+    """Clearance and collisions over a stream of observed states: one collision per entry into an invader, counted
+    by who moved (:func:`collision_cause`). ``by_arm`` are control failures, judged; ``by_invader`` are an invader
+    running into the arm (braked, stopped or slower), counted and shown."""
+
+    __slots__ = ("_inside", "by_arm", "by_invader", "min_clearance")
+
+    def __init__(self) -> None:
+        self.min_clearance = math.inf
+        self.by_arm = 0
+        self.by_invader = 0
+        self._inside = False
+
+    def observe(self, st: MovingEndPoint, inv: InvaderSet | None) -> float | None:
+        """Take one state; its clearance (None when no invader says anything about it)."""
+        c = state_clearance(st, inv)
+        if c is None:
+            return None
+        self.min_clearance = min(self.min_clearance, c)
+        hit = c < 0.0
+        if hit and not self._inside:
+            assert inv is not None
+            if collision_cause(st, inv) == "arm":
+                self.by_arm += 1
+            else:
+                self.by_invader += 1
+        self._inside = hit
+        return c

@@ -9,9 +9,9 @@ from marble.runtime.bus import Sample
 from marble.services.supervisor.monitor import Monitor
 
 
-def state(t_s: float, x: tuple[float, float, float]) -> Sample:
+def state(t_s: float, x: tuple[float, float, float], v: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> Sample:
     z = (0.0, 0.0, 0.0)
-    st = T.PlantState(seq=int(t_s * 1000), t_s=t_s, stamp_s=0.0, q=z, qd=z, x=x, v=z, cmd_seq=-1)
+    st = T.PlantState(seq=int(t_s * 1000), t_s=t_s, stamp_s=0.0, q=z, qd=z, x=x, v=v, cmd_seq=-1)
     return Sample("marble/arm1/observe", encode(st), "application/msgpack", None)
 
 
@@ -36,5 +36,17 @@ def test_an_entry_into_an_invader_is_one_collision_also_with_invaders_older_than
     mon.on_invaders(invaders(10.0, 0.4, v=0.1))  # perception down: these get older, and move on at 0.1 m/s
     for t, x in ((10.0, 0.6), (11.0, 0.5), (11.5, 0.5), (12.0, 0.9)):
         mon.on_state(state(t, (x, 0.0, 0.7)))
-    assert mon.collisions == 1, "inside at 11.0 s and 11.5 s: one entry"
+    assert mon.collisions + mon.collisions_by_invader == 1, "inside at 11.0 s and 11.5 s: one entry"
     assert abs(mon.min_clearance - (-0.05)) < 1e-9
+
+
+def test_an_arm_moving_into_a_still_invader_is_a_control_failure_and_an_invader_running_into_a_still_arm_is_not():
+    mon = Monitor()
+    mon.on_invaders(invaders(1.0, 0.5))
+    mon.on_state(state(1.0, (0.40, 0.0, 0.7), v=(0.3, 0.0, 0.0)))
+    mon.on_state(state(1.1, (0.46, 0.0, 0.7), v=(0.3, 0.0, 0.0)))  # inside, having driven in
+    assert (mon.collisions, mon.collisions_by_invader) == (1, 0), "the arm moved into the invader"
+    mon.on_state(state(1.2, (0.30, 0.0, 0.7)))  # out again
+    mon.on_invaders(invaders(1.3, 0.36, v=-0.5))  # the invader comes at the arm, which is at rest
+    mon.on_state(state(1.3, (0.32, 0.0, 0.7)))
+    assert (mon.collisions, mon.collisions_by_invader) == (1, 1), "the second entry was the invader's doing"

@@ -91,7 +91,8 @@ def report(sup: Supervisor, children: Children, wall_s: float) -> dict[str, obje
         "overruns": dl.overruns if dl else 0,
         "cycle_latency_us": {"p50": lat.p50, "p99": lat.p99, "p999": lat.p999, "max": lat.max},
         "min_clearance_m": m.min_clearance if math.isfinite(m.min_clearance) else None,
-        "collisions": m.collisions,
+        "collisions": m.collisions,  # the arm moved into an invader: a control failure
+        "collisions_by_invader": m.collisions_by_invader,  # an invader ran into the arm: counted, not judged
         "targets_reached": sup.targets_reached,
         "targets_total": len(sup.scenario.targets),
         "max_speed_mps": m.max_speed,
@@ -126,7 +127,8 @@ def summary_text(r: dict[str, object]) -> str:
             f"{r['cycles']} cycles",
             f"  targets reached     {r['targets_reached']} of {r['targets_total']}",
             f"  collisions          {r['collisions']}   (min clearance "
-            f"{'n/a' if clearance is None else f'{clearance * 1000:.0f} mm'})",
+            f"{'n/a' if clearance is None else f'{clearance * 1000:.0f} mm'}"
+            f"{_by_invader(r)})",
             f"  top speed           {r['max_speed_mps']:.3f} m/s  (energy bound {r['speed_bound_mps']:.3f} m/s, "
             f"{r['speed_bound_violations']} violations)",
             f"  deadline misses     {r['cycles_missed']} cycles ({100 * float(r['miss_rate']):.3f} %), per axis "  # type: ignore[arg-type]
@@ -136,3 +138,8 @@ def summary_text(r: dict[str, object]) -> str:
             f"  safe stops {r['safe_stops']}, restarts {r['restarts']}, rejected messages {r['rejected_messages']}",
         ]
     )
+
+
+def _by_invader(r: dict[str, object]) -> str:
+    n = r.get("collisions_by_invader", 0)
+    return f"; {n} by an invader running into the arm" if n else ""

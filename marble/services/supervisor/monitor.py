@@ -16,7 +16,7 @@ import time
 from collections import OrderedDict
 from collections.abc import Callable
 
-from marble.core.clearance import state_clearance
+from marble.core.clearance import CollisionCount
 from marble.messages import types as T
 from marble.messages.boundary import Boundary, ErrorTally, HotDecoder
 from marble.messages.codec import Decoder
@@ -44,9 +44,7 @@ class Monitor:
         self.alive: dict[str, bool] = {}
         self.states = 0
         self.max_speed = 0.0
-        self.min_clearance = math.inf
-        self.collisions = 0
-        self._in_collision = False
+        self.clearance = CollisionCount()
         self.bounds: OrderedDict[int, float] = OrderedDict()  # cmd seq -> a-priori speed bound
         self.max_bound = 0.0
         self.bound_violations = 0
@@ -54,6 +52,19 @@ class Monitor:
         self.violations: list[dict[str, float]] = []  # the first few, for the report (what broke which bound)
         self.acked_cmd_seq = -1
         self.max_interface_force = 0.0  # largest measured |f_contact| (N)
+
+    @property
+    def min_clearance(self) -> float:
+        return self.clearance.min_clearance
+
+    @property
+    def collisions(self) -> int:
+        """Collisions the arm moved into (control failures); ``collisions_by_invader`` are the others."""
+        return self.clearance.by_arm
+
+    @property
+    def collisions_by_invader(self) -> int:
+        return self.clearance.by_invader
 
     def add_bound(self, seq: int, bound: float) -> None:
         with self._lock:
@@ -93,13 +104,7 @@ class Monitor:
                                             "speed_mps": speed, "bound_mps": bound})
                     print(f"supervisor: speed {speed:.4f} m/s over the energy bound {bound:.4f} m/s of command "
                           f"{st.cmd_seq} (state {st.seq}, t {st.t_s:.3f} s)", flush=True)
-        c = state_clearance(st, self.invaders)
-        if c is not None:
-            self.min_clearance = min(self.min_clearance, c)
-            hit = c < 0.0
-            if hit and not self._in_collision:
-                self.collisions += 1
-            self._in_collision = hit
+        self.clearance.observe(st, self.invaders)
         if self._on_state is not None:
             self._on_state()
 

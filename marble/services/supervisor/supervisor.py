@@ -177,6 +177,7 @@ class Supervisor:
         figures = {
             "targets_reached": float(self.targets_reached),
             "collisions": float(self.monitor.collisions),
+            "collisions_by_invader": float(self.monitor.collisions_by_invader),
             "max_speed_mps": self.monitor.max_speed,
             "speed_bound_mps": self.monitor.max_bound,
             "safe_stops": float(self.safe_stops),

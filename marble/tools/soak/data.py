@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from marble.core.clearance import state_clearance  # the supervisor's own definition of clearance
+from marble.core.clearance import CollisionCount  # the supervisor's own count of clearance and collisions
 from marble.messages import types as T
 
 AXES = ("axis0", "axis1", "axis2")
@@ -148,13 +148,24 @@ class Observer:
         self.acknowledged = 0  # distinct command seqs echoed in PlantState.cmd_seq (seqs only increase)
         self.gaps: list[tuple[float, int]] = []  # (wall_s, seqs skipped) where the echoed seq jumped by > 1
         self.states = 0
-        self.min_clearance = math.inf
-        self.collisions = 0
-        self._in_collision = False
+        self.count = CollisionCount()
         self.clearance: dict[int, float] = {}  # wall-time bucket -> smallest clearance in it
 
     def on_invaders(self, inv: T.Invaders) -> None:
         self.invaders = inv
+
+    @property
+    def min_clearance(self) -> float:
+        return self.count.min_clearance
+
+    @property
+    def collisions(self) -> int:
+        """Collisions the arm moved into (control failures: judged); ``collisions_by_invader``: the others."""
+        return self.count.by_arm
+
+    @property
+    def collisions_by_invader(self) -> int:
+        return self.count.by_invader
 
     def on_state(self, wall_s: float, st: T.PlantState) -> None:
         self.states += 1
@@ -163,13 +174,9 @@ class Observer:
                 self.gaps.append((wall_s, st.cmd_seq - self.max_cmd_seq - 1))
             self.max_cmd_seq = st.cmd_seq
             self.acknowledged += 1
-        c = state_clearance(st, self.invaders)
+        c = self.count.observe(st, self.invaders)
         if c is None:
             return
-        self.min_clearance = min(self.min_clearance, c)
-        if c < 0.0 and not self._in_collision:
-            self.collisions += 1
-        self._in_collision = c < 0.0
         b = int(wall_s / self.bucket_s)
         self.clearance[b] = min(self.clearance.get(b, math.inf), c)
 

@@ -138,7 +138,8 @@ def build_report(data: SoakData, up: dict[str, Any] | None, up_exit_code: int, c
         },
         "services": data.resources.summary(warmup, data.t0_wall_s),
         "min_clearance_m": min(clearances) if clearances else None,
-        "collisions": max(int(up_r.get("collisions", 0)), ob.collisions),
+        "collisions": max(int(up_r.get("collisions", 0)), ob.collisions),  # the arm into an invader: judged
+        "collisions_by_invader": max(int(up_r.get("collisions_by_invader", 0)), ob.collisions_by_invader),
         "targets_reached": fig("targets_reached"),
         "safe_stops": fig("safe_stops"),
         "restarts": int(up_r.get("restarts", 0)),
@@ -175,7 +176,9 @@ def summary_text(r: dict[str, Any]) -> str:
         f"{list(r['deadline_misses'].values())}); outside fault windows {100 * r['miss_rate_outside_faults']:.4f} %",
         f"  cycle latency    p50 {lat['p50']:.0f} us, p99 {lat['p99']:.0f} us, p99.9 {lat['p999']:.0f} us, "
         f"max {lat['max']:.0f} us",
-        f"  safety           {r['collisions']} collisions, min clearance "
+        f"  safety           {r['collisions']} collisions"
+        f"{f' (and {n} by an invader running into the arm)' if (n := r.get('collisions_by_invader')) else ''}"
+        ", min clearance "
         f"{'n/a' if clr is None else f'{1000 * clr:.0f} mm'}, {r['targets_reached']} targets reached, "
         f"{r['safe_stops']} safe stops",
         f"  messages         {r['commands_acknowledged']} of {r['commands_sent']} commands acknowledged, "
