@@ -236,3 +236,17 @@ def test_a_stiff_hold_far_from_the_arm_reaches_the_target_first_and_then_holds_i
     assert near is not None and near.label == "hold" and run.state.mode == "hold", near
     k = np.linalg.eigvalsh(np.asarray(near.stiffness))
     assert k == pytest.approx([1000.0] * 3, rel=1e-9), "at the target: the optimal hold, k = Ftol/Xtol"
+
+
+def test_with_states_every_10_ms_a_command_goes_out_every_20_ms_of_simulated_time():
+    """t_s is a sum of plant periods in floats; 0.02 s after a command may read as 0.019999999 s. That must still
+    count as a command period (it read as too early, and half the commands went out 30 ms apart)."""
+    run = Run()
+    t, times = 0.0, []
+    for _ in range(200):
+        for _ in range(10):
+            t += 0.001  # the plant's clock, summed period by period
+        if run.at(t).command is not None:
+            times.append(t)
+    gaps = np.diff(times)
+    assert np.allclose(gaps, 0.02, atol=1e-6), f"gaps between commands: {sorted(set(np.round(gaps, 4)))}"

@@ -101,6 +101,9 @@ class StepOutput:
 
 
 NOTHING = StepOutput()
+# t_s is n periods of the plant summed in floats: 20 ms after a command can read 0.019999999 s, and the command
+# then waited for the next observed state (30 ms: 40 commands a second instead of 50)
+TIME_EPS_S = 1e-6
 
 
 def current_target(s: SupervisorState, task: T.TaskCommand | None, p: StepParams) -> T.Vec3:
@@ -115,7 +118,7 @@ def step(state: SupervisorState, inputs: StepInputs, p: StepParams) -> tuple[Sup
     if st is None:
         return state, NOTHING
     restarted = st.t_s < state.last_cmd_t  # a restarted plant: its clock starts again
-    if not restarted and st.t_s - state.last_cmd_t < p.command_period_s:
+    if not restarted and st.t_s - state.last_cmd_t < p.command_period_s - TIME_EPS_S:
         return state, NOTHING
     s = dataclasses.replace(state, last_cmd_t=st.t_s)
     if restarted:
