@@ -20,9 +20,9 @@ import msgspec
 import numpy as np
 
 from marble.core import arm as arm_model
-from marble.core import energy, fields, impedance
+from marble.core import fields, impedance, scalar
 from marble.messages import types as T
-from marble.messages.convert import to_field
+from marble.messages.convert import to_point_field
 
 
 @dataclass(frozen=True, slots=True)
@@ -81,7 +81,7 @@ def reach_command(
     """The reach command and its a-priori speed bound (m/s)."""
     valley = T.Valley(centre=target, k=p.valley_k_n_per_m, fmax=p.valley_fmax_n)
     x = arm_model.forward_kinematics(q, p.arm)
-    kinetic = arm_model.kinetic_energy(q, qd, p.arm)
+    kinetic = scalar.kinetic_energy(tuple(q.tolist()), tuple(qd.tolist()), p.arm)
     phi_valley = float(fields.potential(fields.valley(np.asarray(target), valley.k, valley.fmax), x))
     comps: list[T.Component] = [valley, *hills_for(invaders, kinetic + phi_valley, p)]
     if damping_override is not None:
@@ -168,7 +168,8 @@ def bounded_safe_stop(seq: int, stamp_s: float, x: T.Vec3, q: np.ndarray, qd: np
     ``b(s)^2 = b(0)^2 + s (b(1)^2 - b(0)^2)``. The hills are lowered by the ``s`` that brings the bound to the
     limit (1 % inside it), or dropped when even that does not fit (``b(0)`` is the damping-only stop's bound).
     """
-    cmd = safe_stop_command(seq, stamp_s, x, p, invaders, arm_model.kinetic_energy(q, qd, p.arm))
+    kinetic = scalar.kinetic_energy(tuple(q.tolist()), tuple(qd.tolist()), p.arm)
+    cmd = safe_stop_command(seq, stamp_s, x, p, invaders, kinetic)
     bound = command_bound(cmd, q, qd, p)
     if bound <= limit_mps or not cmd.fields:
         return cmd, bound, False
@@ -189,6 +190,9 @@ _M_MIN: dict[arm_model.ArmParams, float] = {}
 
 
 def command_bound(cmd: T.ImpedanceCommand, q: np.ndarray, qd: np.ndarray, p: PolicyParams) -> float:
+    """The command's a-priori speed bound from ``(q, qd)``: the axes' own plain-float law (scalar.speed_bound, tested
+    against energy.command_speed_bound), so the supervisor and the axes judge a command alike."""
     if p.arm not in _M_MIN:
         _M_MIN[p.arm] = arm_model.min_end_point_mass(p.arm)
-    return energy.command_speed_bound(to_field(cmd), q, qd, p.arm, _M_MIN[p.arm])
+    return scalar.speed_bound(to_point_field(cmd), tuple(q.tolist()), tuple(qd.tolist()),
+                              p.arm, _M_MIN[p.arm])
