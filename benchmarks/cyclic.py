@@ -25,7 +25,7 @@ if str(_ROOT) not in sys.path:
 sys.path.insert(0, str(_ROOT / "benchmarks"))
 from machine import steal_percent, steal_ticks  # noqa: E402
 
-from marble.tools.doctor.probe import cyclic as _measure  # noqa: E402  (marble doctor's floor, the same code)
+from marble.tools.doctor.probe import cyclic as _measure  # noqa: E402  (marble doctor's floor: the same code)
 
 
 def run_cyclic(rate: float = 1000.0, seconds: float = 10.0, priority: int = 50) -> dict[str, Any]:

@@ -4,13 +4,39 @@ supervisor, and run a scenario until Ctrl-C or ``--duration``."""
 from __future__ import annotations
 
 import argparse
+import sys
 
 
 def cmd_up(args: argparse.Namespace, _: argparse.ArgumentParser) -> int:
     from marble.services.supervisor import main
     from marble.services.supervisor.cli import config_from_args
 
+    if args.rate == "auto":
+        if args.clock == "lockstep":
+            args.rate = 1000.0  # lockstep runs at any speed: the rate is the simulated one
+        elif (rate := _auto_rate(args)) is None:
+            return 2
+        else:
+            args.rate = rate
     return main(config_from_args(args, embedded=True))
+
+
+def _auto_rate(args: argparse.Namespace) -> float | None:
+    """Measure the machine (marble doctor's floors) and pick the highest rate it holds; None (said why) if none."""
+    from marble.tools.doctor.command import DEFAULT_RATES, diagnose
+    from marble.tools.doctor.verdict import best_rate
+
+    floors = diagnose(DEFAULT_RATES, 1.0, progress=True)
+    best = best_rate(floors)
+    if best is None:
+        print("marble up: --rate auto: this machine holds none of "
+              f"{', '.join(f'{f.rate_hz:g} Hz (shape misses {100 * f.shape_miss:.1f} %)' for f in floors)} now; "
+              "give a lower --rate, or run with --clock lockstep (any speed)", file=sys.stderr)
+        return None
+    args.floor_miss = max(best.cyclic_miss, best.shape_miss)
+    print(f"marble up: --rate auto: {best.rate_hz:g} Hz (this machine's floor there: "
+          f"{100 * args.floor_miss:.3f} % of periods)", flush=True)
+    return best.rate_hz
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from marble.tools.doctor.verdict import Floor, best_rate, expected_miss, startup_warning
+from marble.tools.doctor.verdict import Floor, best_rate, expected_miss
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -33,14 +33,6 @@ def test_the_expected_miss_rate_is_the_worse_of_the_two_floors_at_that_rate():
     floors = [floor(1000, cyclic=0.002, shape=0.001)]
     assert expected_miss(floors, 1000) == 0.002
     assert expected_miss(floors, 500) is None, "a rate that was not measured has no expectation"
-
-
-def test_marble_up_warns_only_when_the_first_seconds_miss_far_above_the_floor():
-    floors = [floor(1000, cyclic=0.001, shape=0.0005)]
-    assert startup_warning(floors, 1000, observed_miss=0.002, cycles=5000) is None, "2x the floor: noise"
-    warning = startup_warning(floors, 1000, observed_miss=0.05, cycles=5000)
-    assert warning is not None and "50x this machine's floor" in warning and "--rate auto" in warning, warning
-    assert startup_warning(floors, 1000, observed_miss=0.5, cycles=100) is None, "too few cycles to judge"
 
 
 @pytest.mark.integration

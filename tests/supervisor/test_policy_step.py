@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import msgspec
 import numpy as np
 import pytest
 from testkit import arm_state
@@ -250,3 +251,22 @@ def test_with_states_every_10_ms_a_command_goes_out_every_20_ms_of_simulated_tim
             times.append(t)
     gaps = np.diff(times)
     assert np.allclose(gaps, 0.02, atol=1e-6), f"gaps between commands: {sorted(set(np.round(gaps, 4)))}"
+
+
+def test_the_loops_first_seconds_far_above_the_machines_floor_are_said_once():
+    from marble.services.supervisor.step import START_CYCLES, slow_start
+
+    assert slow_start(0.002, 5000, 1000.0, floor_miss=0.001) is None, "2x the floor: noise"
+    said = slow_start(0.05, 5000, 1000.0, floor_miss=0.001)
+    assert said is not None and "50x this machine's floor" in said and "--rate auto" in said, said
+    assert slow_start(0.005, 5000, 1000.0, floor_miss=None) is None, "unmeasured: under 1 % is not worth a word"
+    said = slow_start(0.2, 5000, 1000.0, floor_miss=None)
+    assert said is not None and "marble doctor" in said, said
+    run = Run()
+    run.deadline = msgspec.structs.replace(deadline((0, 0, 0), t_s=1.0), cycles=START_CYCLES // 2, cycles_missed=900)
+    assert not run.at(0.0).events, "too few cycles to judge"
+    run.deadline = msgspec.structs.replace(deadline((0, 0, 0), t_s=3.0), cycles=START_CYCLES, cycles_missed=900)
+    events = run.at(3.0).events
+    assert len(events) == 1 and "45.00 % of its first 2000 cycles" in events[0], events
+    run.deadline = msgspec.structs.replace(run.deadline, cycles=2 * START_CYCLES, cycles_missed=1800)
+    assert not run.at(3.1).events, "said once"

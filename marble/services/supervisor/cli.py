@@ -29,6 +29,19 @@ def envelope_item(text: str) -> str:
     return text
 
 
+def rate_arg(text: str) -> float | str:
+    """``--rate``: a number of Hz > 0, or ``auto`` (marble up measures the machine and picks)."""
+    if text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a rate in Hz or 'auto', got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a rate > 0 Hz, got {text!r}")
+    return value
+
+
 def add_supervisor_arguments(parser: argparse.ArgumentParser, *, embedded: bool) -> None:
     parser.add_argument(
         "--scenario",
@@ -41,7 +54,12 @@ def add_supervisor_arguments(parser: argparse.ArgumentParser, *, embedded: bool)
         "--duration", type=float, default=None, metavar="S", help="simulated seconds to run (default: until Ctrl-C)"
     )
     parser.add_argument("--until-done", action="store_true", help="stop once every target is reached")
-    parser.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="axis rate (default: %(default)s)")
+    if embedded:
+        parser.add_argument("--rate", type=rate_arg, default=1000.0, metavar="HZ|auto",
+                            help="axis rate (default: %(default)s); auto: measure this machine first (as marble "
+                            "doctor does, ~10 s) and run at the highest rate it holds")
+    else:
+        parser.add_argument("--rate", type=float, default=1000.0, metavar="HZ", help="axis rate (default: %(default)s)")
     parser.add_argument(
         "--clock",
         choices=("realtime", "lockstep"),
@@ -166,7 +184,8 @@ def config_from_args(args: argparse.Namespace, *, embedded: bool) -> SupervisorC
         scenario=args.scenario,
         spawn=embedded,
         start_router=embedded and not getattr(args, "no_router", False),
-        rate_hz=args.rate,
+        rate_hz=float(args.rate),
+        floor_miss=getattr(args, "floor_miss", None),
         clock=args.clock,
         duration_s=args.duration,
         until_done=args.until_done,

@@ -51,6 +51,7 @@ class StepParams:
     policy: policy.PolicyParams
     envelope: Envelope
     envelope_speed_margin: float  # own commands are refused above this fraction of the speed limit
+    floor_miss: float | None = None  # the least miss rate this machine allows at the rate (marble doctor), if measured
     speed_envelope: Envelope = field(init=False)  # the envelope with that stricter speed limit
 
     def __post_init__(self) -> None:
@@ -91,6 +92,7 @@ class SupervisorState:
     lowering: bool = False
     mode: str = "starting"
     choice: dict[str, float] = field(default_factory=dict)  # the hold task's impedance per eigen-axis (health)
+    judged_start: bool = False  # the loop's first seconds were compared with what the machine allows
 
 
 @dataclass(frozen=True, slots=True)
@@ -124,12 +126,42 @@ def step(state: SupervisorState, inputs: StepInputs, p: StepParams) -> tuple[Sup
     if restarted:
         s.target_started_t = st.t_s
     events: list[str] = []
+    _check_start(s, inputs.deadline, p, events)
     _check_deadlines(s, inputs.deadline, inputs.monotonic_s, p, events)
     _check_interface_force(s, st, inputs.monotonic_s, p, events)
     if inputs.task is None:
         _advance_targets(s, st, p, events)
     cmd, bound = _command(s, st, inputs, p, events)
     return s, StepOutput(cmd, bound, tuple(events))
+
+
+START_CYCLES = 2000  # the loop's first seconds: judged once this many cycles were stepped
+SLOW_FACTOR = 10.0  # ... and found slow at this many times the machine's floor
+SLOW_MISS = 0.01  # ... or, with no floor measured, above this miss rate
+
+
+def slow_start(miss_rate: float, cycles: int, rate_hz: float, floor_miss: float | None) -> str | None:
+    """What to say when the loop's first seconds miss far more deadlines than the machine allows (or than 1 %
+    when that was not measured), or None."""
+    if floor_miss is None:
+        if miss_rate <= SLOW_MISS:
+            return None
+        return (f"the loop missed {100 * miss_rate:.2f} % of its first {cycles} cycles at {rate_hz:g} Hz: this machine "
+                "may not hold the rate (marble doctor says which it holds; marble up --rate auto picks it; "
+                "--clock lockstep runs at any speed)")
+    if miss_rate <= max(SLOW_FACTOR * floor_miss, SLOW_MISS):
+        return None
+    return (f"the loop missed {100 * miss_rate:.2f} % of its first {cycles} cycles at {rate_hz:g} Hz, "
+            f"{miss_rate / max(floor_miss, 1e-6):.0f}x this machine's floor ({100 * floor_miss:.3f} % when measured): "
+            "the machine is busier now, or the rate too high for it (marble doctor; --rate auto)")
+
+
+def _check_start(s: SupervisorState, dl: T.DeadlineReport | None, p: StepParams, events: list[str]) -> None:
+    if s.judged_start or dl is None or dl.cycles < START_CYCLES or dl.clock != "realtime":
+        return
+    s.judged_start = True
+    if (warning := slow_start(dl.cycles_missed / dl.cycles, dl.cycles, dl.rate_hz, p.floor_miss)) is not None:
+        events.append(warning)
 
 
 def _check_deadlines(s: SupervisorState, dl: T.DeadlineReport | None, mono_s: float, p: StepParams,

@@ -56,6 +56,7 @@ class SupervisorConfig:
     envelope_speed_margin: float = 0.95  # refuse own commands above this fraction of the speed limit
     rt_cpus: str = ""  # pin the plant and the axes to these CPUs (e.g. "1")
     tls_dir: Path | None = None  # one certificate per role: each child connects as its role (identity.py)
+    floor_miss: float | None = None  # the machine's floor at rate_hz, measured by marble up --rate auto
 
 
 def step_params(config: SupervisorConfig) -> step.StepParams:
@@ -74,6 +75,7 @@ def step_params(config: SupervisorConfig) -> step.StepParams:
         policy=config.policy,
         envelope=config.envelope,
         envelope_speed_margin=config.envelope_speed_margin,
+        floor_miss=config.floor_miss,
     )
 
 

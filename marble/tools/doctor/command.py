@@ -12,18 +12,16 @@ DEFAULT_RATES = (250.0, 500.0, 1000.0, 2000.0)
 
 
 def diagnose(rates: tuple[float, ...], seconds: float, progress: bool = False) -> list[Floor]:
-    """The floors at each rate (see :mod:`marble.tools.doctor`), cyclic then shape, rate by rate."""
+    """The floors at each rate (see :mod:`marble.tools.doctor`): the cyclic floor at every rate, then the shape."""
     from marble.tools.doctor.probe import measure
 
-    floors = []
-    for rate in rates:
-        if progress:
-            print(f"doctor: {rate:g} Hz: cyclic floor, then the loop's shape ...", flush=True)
-        c = measure("cyclic", rate, seconds)
-        s = measure("shape", rate, seconds)
-        floors.append(Floor(rate_hz=rate, cyclic_miss=c["miss_rate"], shape_miss=s["miss_rate"],
-                            shape_p50_us=s["rtt_p50_us"], shape_p99_us=s["rtt_p99_us"]))
-    return floors
+    if progress:
+        print(f"doctor: the cyclic floor and the loop's shape at {', '.join(f'{r:g}' for r in rates)} Hz, "
+              f"{seconds:g} s each ...", flush=True)
+    cyclic = measure("cyclic", list(rates), seconds)
+    shape = measure("shape", list(rates), seconds)
+    return [Floor(rate_hz=r, cyclic_miss=c["miss_rate"], shape_miss=s["miss_rate"], shape_p50_us=s["rtt_p50_us"],
+                  shape_p99_us=s["rtt_p99_us"]) for r, c, s in zip(rates, cyclic, shape, strict=True)]
 
 
 def cmd_doctor(args: argparse.Namespace, _: argparse.ArgumentParser) -> int:

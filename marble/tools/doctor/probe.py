@@ -1,7 +1,7 @@
 """The two floors ``marble doctor`` measures, each in child processes so that the caller's scheduling is untouched.
 
-    python -m marble.tools.doctor.probe cyclic --rate 1000 --seconds 2     # one JSON line
-    python -m marble.tools.doctor.probe shape --rate 1000 --seconds 3      # one JSON line (starts 3 pongs)
+    python -m marble.tools.doctor.probe cyclic --rates 500,1000 --seconds 2   # one JSON line, a list
+    python -m marble.tools.doctor.probe shape --rates 500,1000 --seconds 2    # the same (starts 3 pongs once)
 
 Both run the way marble's real-time services run: SCHED_FIFO where permitted (the ping one level above the pongs,
 as the plant sits above the axes) and the CPU wake-up latency held at 0 us. The shape goes over marble's own bus
@@ -75,10 +75,10 @@ def pong(connect: str, run: str, index: int, priority: int = PRIORITY) -> None:
         bus.close()
 
 
-def shape(rate_hz: float, seconds: float, pongs: int = 3, priority: int = PRIORITY + 1,
-          warmup_s: float = 0.5) -> dict[str, Any]:
-    """One ping per period answered by ``pongs`` processes; a round trip ends at the last answer. A period whose
-    answers are not all in by the next tick is a miss."""
+def shape(rates_hz: list[float], seconds: float, pongs: int = 3, priority: int = PRIORITY + 1,
+          warmup_s: float = 0.3) -> list[dict[str, Any]]:
+    """At each rate in turn (the same pong processes), one ping per period answered by ``pongs`` processes; a round
+    trip ends at the last answer. A period whose answers are not all in by the next tick is a miss."""
     from marble.runtime import open_bus
 
     scheduling = _realtime(priority)  # before the bus: zenoh's threads, which run the callbacks, inherit it
@@ -118,36 +118,10 @@ def shape(rate_hz: float, seconds: float, pongs: int = 3, priority: int = PRIORI
         children = [subprocess.Popen([*argv, "--index", str(i)], stdin=subprocess.PIPE) for i in range(pongs)]
         if not all_ready.wait(60.0):
             raise RuntimeError(f"the {pongs} pong processes did not come up within 60 s")
-        gc.disable()
-        h = 1.0 / rate_hz
-        n_warm, n = round(warmup_s * rate_hz), max(1, round(seconds * rate_hz))
-        filler = bytes(92)  # ~100 B, a state's size
-        rtts: list[float] = []
-        missed = 0
-        t0 = time.perf_counter()
-        t_sent = 0.0
-        for k in range(n_warm + n):
-            tick = t0 + k * h
-            pause = tick - time.perf_counter()
-            if pause > 0:
-                time.sleep(pause)
-            if k > 0 and k - 1 >= n_warm:  # judge the previous period at this tick
-                if done.is_set():
-                    rtt = answered["t"] - t_sent
-                    rtts.append(rtt)
-                    missed += rtt > h
-                else:
-                    missed += 1
-            with lock:
-                answered["seq"], answered["n"] = k, 0
-                done.clear()
-            t_sent = time.perf_counter()
-            pub.put(k.to_bytes(8, "little") + filler)
-        gc.enable()
-        judged = n - 1
-        return {"rate": rate_hz, "seconds": seconds, "pongs": pongs, "scheduling": scheduling, "periods": judged,
-                "missed": missed, "miss_rate": missed / max(1, judged), "rtt_p50_us": _quantile_us(rtts, 0.5),
-                "rtt_p99_us": _quantile_us(rtts, 0.99), "rtt_max_us": max(rtts) * 1e6 if rtts else float("nan")}
+        results = [_paced(rate, seconds, warmup_s, pongs, pub, lock, answered, done) for rate in rates_hz]
+        for r in results:
+            r["scheduling"] = scheduling
+        return results
     finally:
         for c in children:
             if c.stdin is not None:
@@ -161,20 +135,57 @@ def shape(rate_hz: float, seconds: float, pongs: int = 3, priority: int = PRIORI
         bus.close()
 
 
-def measure(kind: str, rate_hz: float, seconds: float) -> dict[str, Any]:
-    """Run one measurement in a child process (its real-time scheduling must not leak into the caller)."""
-    out = subprocess.run([sys.executable, "-m", "marble.tools.doctor.probe", kind, "--rate", repr(rate_hz),
-                          "--seconds", repr(seconds)], capture_output=True, text=True, timeout=120 + 2 * seconds)
+def _paced(rate_hz: float, seconds: float, warmup_s: float, pongs: int, pub: Any, lock: threading.Lock,
+           answered: dict[str, Any], done: threading.Event) -> dict[str, Any]:
+    gc.disable()
+    h = 1.0 / rate_hz
+    n_warm, n = round(warmup_s * rate_hz), max(2, round(seconds * rate_hz))
+    filler = bytes(92)  # ~100 B, a state's size
+    rtts: list[float] = []
+    missed = 0
+    t0 = time.perf_counter()
+    t_sent = 0.0
+    for k in range(n_warm + n):
+        tick = t0 + k * h
+        pause = tick - time.perf_counter()
+        if pause > 0:
+            time.sleep(pause)
+        if k > 0 and k - 1 >= n_warm:  # judge the previous period at this tick
+            if done.is_set():
+                rtt = answered["t"] - t_sent
+                rtts.append(rtt)
+                missed += rtt > h
+            else:
+                missed += 1
+        with lock:
+            answered["seq"], answered["n"] = k, 0
+            done.clear()
+        t_sent = time.perf_counter()
+        pub.put(k.to_bytes(8, "little") + filler)
+    gc.enable()
+    time.sleep(0.05)  # the last answers, before the next rate's sequence numbers start again
+    judged = n - 1
+    return {"rate": rate_hz, "seconds": seconds, "pongs": pongs, "periods": judged, "missed": missed,
+            "miss_rate": missed / judged, "rtt_p50_us": _quantile_us(rtts, 0.5), "rtt_p99_us": _quantile_us(rtts, 0.99),
+            "rtt_max_us": max(rtts) * 1e6 if rtts else float("nan")}
+
+
+def measure(kind: str, rates_hz: list[float], seconds: float) -> list[dict[str, Any]]:
+    """Run one kind of measurement at every rate, in one child process (its real-time scheduling must not leak into
+    the caller)."""
+    argv = [sys.executable, "-m", "marble.tools.doctor.probe", kind, "--rates", ",".join(map(repr, rates_hz)),
+            "--seconds", repr(seconds)]
+    out = subprocess.run(argv, capture_output=True, text=True, timeout=120 + 3 * seconds * len(rates_hz))
     if out.returncode != 0:
         raise RuntimeError(f"the {kind} probe failed (exit {out.returncode}): {out.stderr.strip()[-500:]}")
-    result: dict[str, Any] = json.loads(out.stdout.strip().splitlines()[-1])
+    result: list[dict[str, Any]] = json.loads(out.stdout.strip().splitlines()[-1])
     return result
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m marble.tools.doctor.probe", description=__doc__)
     p.add_argument("kind", choices=("cyclic", "shape", "pong"))
-    p.add_argument("--rate", type=float, default=1000.0)
+    p.add_argument("--rates", type=lambda s: [float(x) for x in s.split(",")], default=[1000.0])
     p.add_argument("--seconds", type=float, default=2.0)
     p.add_argument("--connect", default="")
     p.add_argument("--run", default="")
@@ -183,7 +194,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.kind == "pong":
         pong(args.connect, args.run, args.index)
         return 0
-    result = cyclic(args.rate, args.seconds) if args.kind == "cyclic" else shape(args.rate, args.seconds)
+    if args.kind == "cyclic":
+        result = [cyclic(rate, args.seconds) for rate in args.rates]
+    else:
+        result = shape(args.rates, args.seconds)
     print(json.dumps(result), flush=True)
     return 0
 

@@ -44,16 +44,3 @@ def expected_miss(floors: Sequence[Floor], rate_hz: float) -> float | None:
         if f.rate_hz == rate_hz:
             return max(f.cyclic_miss, f.shape_miss)
     return None
-
-
-def startup_warning(floors: Sequence[Floor], rate_hz: float, observed_miss: float, cycles: int,
-                    factor: float = 10.0, min_cycles: int = 2000) -> str | None:
-    """What ``marble up`` says when the first seconds miss far more than the machine's floor predicts."""
-    floor = expected_miss(floors, rate_hz)
-    if floor is None or cycles < min_cycles:
-        return None
-    if observed_miss > max(factor * floor, 0.01):
-        return (f"the loop missed {100 * observed_miss:.2f} % of its first {cycles} cycles at {rate_hz:g} Hz, "
-                f"{observed_miss / max(floor, 1e-6):.0f}x this machine's floor ({100 * floor:.3f} %): the machine "
-                "is busier than when it was measured, or the rate is too high for it (marble doctor; --rate auto)")
-    return None
