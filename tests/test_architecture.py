@@ -2,7 +2,8 @@
 exactly one place, and no import circles.
 
 - library: ``marble.core`` (the math), ``marble.messages`` (the wire contract), ``marble.runtime`` (the bus seam),
-  ``marble.scenarios``; it imports no service and no tool.
+  ``marble.client`` (the Python API on the public contract), ``marble.scenarios``; it imports no service and no
+  tool.
 - services: ``marble.services.<name>``, one package each; a service imports the library and itself, never another
   service or a tool.
 - tools: ``marble.tools`` (the ``marble`` command and its features); they import the library and start or embed
@@ -22,9 +23,9 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / "marble"
 SOURCES = sorted(PACKAGE.rglob("*.py"))
-LIBRARY = ("marble.core", "marble.messages", "marble.runtime", "marble.scenarios")
-# sibling modules of the library's own floors: core < messages < runtime (a lower one never imports a higher one)
-LIBRARY_ORDER = ("marble.core", "marble.messages", "marble.runtime")
+LIBRARY = ("marble.core", "marble.messages", "marble.runtime", "marble.client", "marble.scenarios")
+# the library's own floors: core < messages < runtime < client (a lower one never imports a higher one)
+LIBRARY_ORDER = ("marble.core", "marble.messages", "marble.runtime", "marble.client")
 
 
 def module_name(path: Path) -> str:
@@ -106,6 +107,11 @@ def test_no_import_runs_up_a_floor_or_sideways_between_services():
     ("marble.services.axis", "marble.core.scalar", True),
     ("marble.runtime.bus", "marble.messages.codec", True),
     ("marble.tools.up", "marble.services.supervisor", True),
+    ("marble.client.robot", "marble.services.supervisor", False),
+    ("marble.client.robot", "marble.tools.wire.command", False),
+    ("marble.runtime.bus", "marble.client.protocol", False),
+    ("marble.client.aio", "marble.runtime.bridge", True),
+    ("marble.tools.wire.command", "marble.client", True),
 ])
 def test_the_floor_rule_itself_tells_up_and_sideways_from_down(importer, imported, allowed):
     assert (violation(importer, imported) is None) == allowed, (importer, imported, violation(importer, imported))

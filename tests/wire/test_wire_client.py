@@ -1,4 +1,5 @@
-"""The client side of the wire (marble/wire.py) against real services' shells on an in-memory bus."""
+"""The client side of the wire (marble.client, under `marble send` / `marble echo`) against real services' shells
+on an in-memory bus."""
 
 from __future__ import annotations
 
@@ -10,14 +11,16 @@ from collections.abc import Iterator
 import msgspec
 import pytest
 
+from marble.client import Ack, Refused, Robot
+from marble.client import protocol as wire
+from marble.client.describe import describe, message_type
 from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.codec import JSON, encode
-from marble.messages.validate import Rejected
 from marble.runtime import BoundedQueue, MemoryNetwork, Sample
 from marble.runtime.service import CommonConfig, ServiceShell
 from marble.services.axis import AxisConfig, AxisWorker
-from marble.tools.wire import client as wire
+from marble.tools.wire.command import echo
 
 ROBOT = keys.DEFAULT_ROBOT
 GOOD = {"ttl_s": 0.5, "x0": [0.6, 0, 0.7], "stiffness": [[300, 0, 0], [0, 300, 0], [0, 0, 300]],
@@ -77,14 +80,14 @@ def test_prepare_fills_seq_and_stamp_and_keeps_given_ones() -> None:
     ("[1, 2]", "JSON object"),
 ])
 def test_prepare_refuses_what_the_axis_would_refuse(text: str, reason: str) -> None:
-    with pytest.raises(Rejected, match=reason):
+    with pytest.raises(Refused, match=reason):
         wire.prepare(wire.KINDS["impedance"], text, now_s=time.time())
 
 
 def test_task_kind_runs_the_supervisors_checks() -> None:
-    with pytest.raises(Rejected, match="needs force_tol_n"):
+    with pytest.raises(Refused, match="needs force_tol_n"):
         wire.prepare(wire.KINDS["task"], '{"kind": "hold", "target": [0.6, 0, 0.7]}', now_s=time.time())
-    with pytest.raises(Rejected, match="from the shoulder"):
+    with pytest.raises(Refused, match="from the shoulder"):
         wire.prepare(wire.KINDS["task"], '{"kind": "reach", "target": [3, 0, 0.7]}', now_s=time.time())
 
 
@@ -94,11 +97,20 @@ def test_payload_is_the_checked_message_in_msgpack_or_json() -> None:
     assert msgspec.json.decode(p.payload(JSON), type=T.ImpedanceCommand) == p.message
 
 
+def send(net: MemoryNetwork, p: wire.Prepared, timeout_s: float = 2.0, settle_s: float = 1.0) -> object:
+    """``Robot.send``'s answer: the Ack, or the Refused / TimeoutError raised."""
+    with Robot(bus=net.bus(), robot=ROBOT, settle_s=settle_s) as robot:
+        try:
+            return robot.send(p, timeout=timeout_s)
+        except (Refused, TimeoutError) as exc:
+            return exc
+
+
 def test_send_is_accepted_when_the_axis_echoes_the_seq_in_its_health(net: MemoryNetwork, axis: Axis) -> None:
     p = wire.prepare(wire.KINDS["impedance"], cmd(), now_s=time.time())
-    answer = wire.send(net.bus(), ROBOT, p, timeout_s=2.0)
-    assert answer.result == "accepted", answer
-    assert answer.service == "axis0" and str(p.seq) in answer.detail
+    ack = send(net, p)
+    assert isinstance(ack, Ack), ack
+    assert ack.by == ("axis0",) and str(p.seq) in ack.detail and "health" in ack.detail, ack
     assert axis.shell.cmd_seq == p.seq, "the axis holds the command"
 
 
@@ -120,18 +132,18 @@ def test_send_is_accepted_from_the_effort_when_the_plant_runs(net: MemoryNetwork
     t.start()
     try:
         p = wire.prepare(wire.KINDS["impedance"], cmd(), now_s=time.time())
-        answer = wire.send(net.bus(), ROBOT, p, timeout_s=2.0)
+        ack = send(net, p)
     finally:
         stop.set()
         t.join()
-    assert answer.result == "accepted" and "in force" in answer.detail, answer
+    assert isinstance(ack, Ack) and "in force" in ack.detail, ack
 
 
 def test_send_reports_the_axis_reason_when_it_refuses(net: MemoryNetwork, axis: Axis) -> None:
     p = wire.prepare(wire.KINDS["impedance"], json.dumps(NOT_SYMMETRIC), now_s=time.time(), check=False)
-    answer = wire.send(net.bus(), ROBOT, p, timeout_s=2.0)
-    assert answer.result == "rejected" and answer.service == "axis0", answer
-    assert "symmetric" in answer.detail
+    refused = send(net, p)
+    assert isinstance(refused, Refused) and refused.service == "axis0", refused
+    assert "symmetric" in refused.reason
     assert axis.shell.cmd_seq == -1, "a refused command is never put in force"
 
 
@@ -145,16 +157,16 @@ def test_error_reports_about_other_messages_are_not_the_answer(net: MemoryNetwor
 
     sub = other.subscribe(keys.impedance(ROBOT), lambda s: (report(p.seq + 1, keys.impedance(ROBOT)),
                                                             report(p.seq, keys.task(ROBOT))))
-    answer = wire.send(net.bus(), ROBOT, p, timeout_s=0.3, settle_s=0.0)
+    answer = send(net, p, timeout_s=0.3, settle_s=0.0)
     sub.close()
-    assert answer.result == "timeout", f"reports for another seq or key were taken as the answer: {answer}"
+    assert isinstance(answer, TimeoutError), f"reports for another seq or key were taken as the answer: {answer}"
 
 
 def test_send_without_a_robot_times_out_saying_nothing_is_alive(net: MemoryNetwork) -> None:
     p = wire.prepare(wire.KINDS["task"], '{"kind": "reach", "target": [0.6, 0, 0.7]}', now_s=time.time())
     t0 = time.monotonic()
-    answer = wire.send(net.bus(), ROBOT, p, timeout_s=0.3, settle_s=0.0)
-    assert answer.result == "timeout" and "services alive on arm1: none" in answer.detail, answer
+    answer = send(net, p, timeout_s=0.3, settle_s=0.0)
+    assert isinstance(answer, TimeoutError) and "services alive on arm1: none" in str(answer), answer
     assert 0.25 < time.monotonic() - t0 < 1.0, "waits for the timeout, not longer"
 
 
@@ -163,9 +175,10 @@ def test_repeat_resends_the_same_seq_at_the_rate_with_fresh_stamps(net: MemoryNe
     listener = net.bus()
     listener.subscribe(keys.impedance(ROBOT), got)
     p = wire.prepare(wire.KINDS["impedance"], cmd(), now_s=time.time())
-    answer = wire.send(net.bus(), ROBOT, p, timeout_s=2.0, repeat_for_s=0.4, rate_hz=50.0)
+    with Robot(bus=net.bus(), robot=ROBOT) as robot, robot.keep_sending(p, period_s=1 / 50, timeout=2.0) as handle:
+        time.sleep(0.4)
     sent = [msgspec.msgpack.decode(s.payload, type=T.ImpedanceCommand) for s in got.drain()]
-    assert answer.result == "accepted", answer
+    assert handle.ack.by == ("axis0",), handle.ack
     assert 16 <= len(sent) <= 23, f"0.4 s at 50 Hz is ~21 sends, got {len(sent)}"
     assert {c.seq for c in sent} == {p.seq}, "a re-send keeps the seq (the axis refreshes its time to live)"
     stamps = [c.stamp_s for c in sent]
@@ -181,18 +194,18 @@ def test_repeat_resends_the_same_seq_at_the_rate_with_fresh_stamps(net: MemoryNe
     ("marble/arm1/alive/axis0", None), ("other/key", None),
 ])
 def test_echo_knows_the_message_type_of_each_marble_key(key: str, message: type | None) -> None:
-    assert wire.message_type(key) is message
+    assert message_type(key) is message
 
 
 def test_describe_decodes_known_keys_and_shows_the_rest_generically() -> None:
     report = T.ErrorReport(stamp_s=1.0, service="axis0", key="k", reason="why", count=1, seq=3)
-    typed = wire.describe(Sample("marble/arm1/error", encode(report)))
+    typed = describe(Sample("marble/arm1/error", encode(report)))
     assert typed["type"] == "ErrorReport" and typed["message"]["reason"] == "why"
-    bad = wire.describe(Sample("marble/arm1/state", msgspec.msgpack.encode({"seq": "x"})))
+    bad = describe(Sample("marble/arm1/state", msgspec.msgpack.encode({"seq": "x"})))
     assert "invalid PlantState" in bad["error"] and bad["data"] == {"seq": "x"}, bad
-    raw = wire.describe(Sample("marble/arm1/state", b"\xc1\xff"))
+    raw = describe(Sample("marble/arm1/state", b"\xc1\xff"))
     assert raw["raw_base64"] == "wf8=", raw
-    js = wire.describe(Sample("some/json", b'{"a": [1, 2]}', encoding="application/json"))
+    js = describe(Sample("some/json", b'{"a": [1, 2]}', encoding="application/json"))
     assert js["data"] == {"a": [1, 2]}, js
 
 
@@ -208,7 +221,7 @@ def test_echo_prints_count_samples_as_json_lines(net: MemoryNetwork) -> None:
 
     t = threading.Thread(target=publish)
     t.start()
-    printed, dropped = wire.echo(net.bus(), "marble/arm1/health/*", lines.append, count=2, duration_s=2.0)
+    printed, dropped = echo(net.bus(), "marble/arm1/health/*", lines.append, count=2, duration_s=2.0)
     t.join()
     assert (printed, dropped) == (2, 0) and len(lines) == 2
     assert json.loads(lines[0])["message"]["cmd_seq"] == 9

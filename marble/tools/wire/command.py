@@ -1,8 +1,9 @@
 """``marble send`` and ``marble echo``: command the robot and watch its keys from a shell.
 
-Registered by ``marble.tools.up`` (``register(sub)``). Both join the bus as a client of the router
+Registered by ``marble.tools.cli`` (``register(sub)``). Both join the bus as a client of the router
 (``tcp/127.0.0.1:7447`` unless ``--connect`` or ``$MARBLE_CONNECT`` says otherwise), with the same bus options
-as the services. The logic lives in :mod:`marble.tools.wire.client`; this module is argument parsing and printing.
+as the services. ``send`` is :class:`marble.client.Robot` (preparing, checking, publishing and the robot's answer),
+``echo`` prints :func:`marble.client.describe.describe` of each sample; this module is arguments and printing.
 """
 
 from __future__ import annotations
@@ -11,6 +12,7 @@ import argparse
 import os
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -18,7 +20,9 @@ from marble.messages import keys
 from marble.tools.args import positive
 
 if TYPE_CHECKING:
+    from marble.client import Ack, Prepared, Robot
     from marble.runtime.bus import Bus
+    from marble.runtime.config import BusConfig
 
 EXIT_ACCEPTED, EXIT_REJECTED, EXIT_INVALID, EXIT_NO_ANSWER = 0, 1, 2, 3
 
@@ -32,17 +36,35 @@ def _bus_options(parser: argparse.ArgumentParser) -> None:
     parser.set_defaults(mode="client")
 
 
-def _open_bus(args: argparse.Namespace, prog: str) -> Bus | None:
-    from marble.runtime import open_bus
+def _bus_config(args: argparse.Namespace) -> BusConfig:
     from marble.runtime.config import DEFAULT_ROUTER_ENDPOINT, bus_config_from_args
 
     if not args.connect:
         args.connect = (DEFAULT_ROUTER_ENDPOINT,)
+    return bus_config_from_args(args)
+
+
+def _cannot_join(prog: str, exc: ConnectionError) -> None:
+    print(f"{prog}: {exc}\n{prog}: no answer (is marble running? marble status)", file=sys.stderr)
+
+
+def _open_robot(args: argparse.Namespace, prog: str) -> Robot | None:
+    from marble.client import Robot
+
     try:
-        return open_bus(bus_config_from_args(args))
+        return Robot(robot=args.robot, bus_config=_bus_config(args))
     except ConnectionError as exc:
-        print(f"{prog}: cannot join the bus at {', '.join(args.connect)}: {exc}\n"
-              f"{prog}: no answer (is marble running? marble status)", file=sys.stderr)
+        _cannot_join(prog, exc)
+        return None
+
+
+def _open_bus(args: argparse.Namespace, prog: str) -> Bus | None:
+    from marble.client.robot import open_client_bus
+
+    try:
+        return open_client_bus(_bus_config(args))
+    except ConnectionError as exc:
+        _cannot_join(prog, exc)
         return None
 
 
@@ -100,51 +122,93 @@ def _read_source(args: argparse.Namespace) -> str:
     return sys.stdin.read()
 
 
+def _send(robot: Robot, prepared: Prepared, args: argparse.Namespace, encoding: str) -> Ack:
+    """Publish and wait for the answer; with ``--repeat``, keep re-sending for that long (``Refused`` if a copy
+    was refused meanwhile)."""
+    if args.repeat <= 0:
+        return robot.send(prepared, timeout=args.timeout, encoding=encoding)
+    end = time.monotonic() + args.repeat
+    with robot.keep_sending(prepared, period_s=1.0 / args.rate, timeout=args.timeout, encoding=encoding) as handle:
+        while handle.active and time.monotonic() < end:
+            time.sleep(min(0.05, max(0.0, end - time.monotonic())))
+    if handle.refused is not None:
+        print(f"re-sending stopped after {handle.sent} copies: a copy was refused")
+        raise handle.refused
+    return handle.ack
+
+
 def cmd_send(args: argparse.Namespace, _: argparse.ArgumentParser) -> int:
     import msgspec
 
+    from marble.client import Refused
+    from marble.client.protocol import KINDS, prepare
     from marble.messages.codec import JSON, MSGPACK
-    from marble.messages.validate import Rejected
-    from marble.tools.wire import client as wire
 
     prog = f"marble send {args.kind}"
-    kind = wire.KINDS[args.kind]
+    kind = KINDS[args.kind]
     try:
-        prepared = wire.prepare(kind, _read_source(args), time.time(), check=not args.no_check)
-    except Rejected as exc:
+        prepared = prepare(kind, _read_source(args), time.time(), check=not args.no_check)
+    except Refused as exc:
         print(f"{prog}: invalid, nothing sent: {exc}", file=sys.stderr)
         return EXIT_INVALID
     encoding = JSON if args.encoding == "json" else MSGPACK
     payload = prepared.payload(encoding)
-    key = kind.key(args.robot)
+    key = prepared.key(args.robot)
     if args.dry_run:
         shown = msgspec.to_builtins(prepared.message) if prepared.message is not None else prepared.data
         print(msgspec.json.encode(shown).decode())
         print(payload.decode() if encoding == JSON else payload.hex(" "))
         print(f"{prog}: valid; would publish {len(payload)} B ({encoding}) on {key}; nothing sent", file=sys.stderr)
         return EXIT_ACCEPTED
-    bus = _open_bus(args, prog)
-    if bus is None:
+    robot = _open_robot(args, prog)
+    if robot is None:
         return EXIT_NO_ANSWER
+    published = f"{prog}: seq {prepared.seq} published on {key} ({len(payload)} B {args.encoding})"
+    with robot:
+        try:
+            ack = _send(robot, prepared, args, encoding)
+        except Refused as exc:
+            print(published)
+            print(f"rejected by {exc.service}: {exc.reason}")
+            return EXIT_REJECTED
+        except TimeoutError as exc:
+            print(published)
+            print(f"no answer: {exc}")
+            return EXIT_NO_ANSWER
+    print(published)
+    print(f"accepted by {', '.join(ack.by)}: {ack.detail}")
+    return EXIT_ACCEPTED
+
+
+def echo(bus: Bus, key_expr: str, out: Callable[[str], None], *, count: int | None = None,
+         duration_s: float | None = None) -> tuple[int, int]:
+    """Print each sample on ``key_expr`` as one JSON line until ``count`` samples or ``duration_s`` seconds.
+
+    Returns (printed, dropped): a bounded buffer drops the oldest samples when printing falls behind."""
+    import msgspec
+
+    from marble.client.describe import describe
+    from marble.runtime.bus import BoundedQueue, Sample
+
+    queue: BoundedQueue[Sample] = BoundedQueue(4096)
+    sub = bus.subscribe(key_expr, queue)
+    printed = 0
+    end = None if duration_s is None else time.monotonic() + duration_s
     try:
-        answer = wire.send(bus, args.robot, prepared, encoding=encoding, timeout_s=args.timeout,
-                           repeat_for_s=max(0.0, args.repeat), rate_hz=args.rate)
+        while count is None or printed < count:
+            left = 0.5 if end is None else end - time.monotonic()
+            if left <= 0:
+                break
+            sample = queue.get(min(left, 0.5))
+            if sample is not None:
+                out(msgspec.json.encode(describe(sample)).decode())
+                printed += 1
     finally:
-        bus.close()
-    print(f"{prog}: seq {prepared.seq} published on {key} ({len(payload)} B {args.encoding})")
-    if answer.result == "accepted":
-        print(f"accepted by {answer.service}: {answer.detail}")
-        return EXIT_ACCEPTED
-    if answer.result == "rejected":
-        print(f"rejected by {answer.service}: {answer.detail}")
-        return EXIT_REJECTED
-    print(answer.detail)
-    return EXIT_NO_ANSWER
+        sub.close()
+    return printed, queue.dropped
 
 
 def cmd_echo(args: argparse.Namespace, _: argparse.ArgumentParser) -> int:
-    from marble.tools.wire import client as wire
-
     key = args.key if args.key.startswith(keys.ROOT + "/") else f"{keys.ROOT}/{args.robot}/{args.key}"
     if args.count is not None and args.count < 1:
         raise ValueError(f"--count must be >= 1, got {args.count}")
@@ -157,7 +221,7 @@ def cmd_echo(args: argparse.Namespace, _: argparse.ArgumentParser) -> int:
 
     try:
         print(f"marble echo: listening on {key}", file=sys.stderr, flush=True)
-        printed, dropped = wire.echo(bus, key, out, count=args.count, duration_s=args.duration)
+        printed, dropped = echo(bus, key, out, count=args.count, duration_s=args.duration)
     except BrokenPipeError:  # `marble echo ... | head`: quiet, and no second error when Python flushes stdout
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
