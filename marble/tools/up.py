@@ -33,7 +33,7 @@ def _auto_rate(args: argparse.Namespace) -> float | None:
               f"{', '.join(f'{f.rate_hz:g} Hz (shape misses {100 * f.shape_miss:.1f} %)' for f in floors)} now; "
               "give a lower --rate, or run with --clock lockstep (any speed)", file=sys.stderr)
         return None
-    args.floor_miss = max(best.cyclic_miss, best.shape_miss)
+    args.floor_miss = best.least_miss
     print(f"marble up: --rate auto: {best.rate_hz:g} Hz (this machine's floor there: "
           f"{100 * args.floor_miss:.3f} % of periods)", flush=True)
     return best.rate_hz

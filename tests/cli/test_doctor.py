@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from marble.tools.doctor.verdict import Floor, best_rate, expected_miss
+from marble.tools.doctor.verdict import Floor, best_rate
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -29,10 +29,9 @@ def test_no_rate_holds_on_a_machine_that_misses_everywhere():
     assert best_rate([floor(500, shape=0.03), floor(1000, shape=0.2)]) is None
 
 
-def test_the_expected_miss_rate_is_the_worse_of_the_two_floors_at_that_rate():
-    floors = [floor(1000, cyclic=0.002, shape=0.001)]
-    assert expected_miss(floors, 1000) == 0.002
-    assert expected_miss(floors, 500) is None, "a rate that was not measured has no expectation"
+def test_the_least_miss_rate_to_expect_is_the_worse_of_the_two_floors():
+    assert floor(1000, cyclic=0.002, shape=0.001).least_miss == 0.002
+    assert floor(1000, cyclic=0.001, shape=0.003).least_miss == 0.003
 
 
 @pytest.mark.integration

@@ -48,7 +48,7 @@ def cmd_doctor(args: argparse.Namespace, _: argparse.ArgumentParser) -> int:
         print(f"this machine holds none of {', '.join(f'{r:g}' for r in rates)} Hz now: try lower rates "
               "(--rates 100,200) or a quieter machine; marble up --clock lockstep runs at any speed")
         return 1
-    expect = max(best.cyclic_miss, best.shape_miss)
+    expect = best.least_miss
     print(f"this machine holds {best.rate_hz:g} Hz now; expect a miss rate of at least {100 * expect:.3f} % there "
           f"(marble up --rate {best.rate_hz:g}, or --rate auto)")
     return 0

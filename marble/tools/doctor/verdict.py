@@ -27,6 +27,11 @@ class Floor:
         return 1e6 / self.rate_hz
 
     @property
+    def least_miss(self) -> float:
+        """The least miss rate a loop at this rate can expect here: the worse of the two floors."""
+        return max(self.cyclic_miss, self.shape_miss)
+
+    @property
     def holds(self) -> bool:
         return self.shape_miss <= MAX_SHAPE_MISS and self.shape_p99_us <= MAX_SHAPE_P99_SHARE * self.period_us
 
@@ -35,12 +40,3 @@ def best_rate(floors: Sequence[Floor]) -> Floor | None:
     """The highest rate the machine holds, or None when it holds none of them."""
     held = [f for f in floors if f.holds]
     return max(held, key=lambda f: f.rate_hz) if held else None
-
-
-def expected_miss(floors: Sequence[Floor], rate_hz: float) -> float | None:
-    """The least miss rate a loop at ``rate_hz`` can expect here: the worse of the two floors measured at that
-    rate (None if it was not measured)."""
-    for f in floors:
-        if f.rate_hz == rate_hz:
-            return max(f.cyclic_miss, f.shape_miss)
-    return None
