@@ -109,3 +109,50 @@ async def test_a_restarted_child_slower_to_start_than_the_grace_is_not_killed_as
         children.stopping = True
         await asyncio.gather(watch, return_exceptions=True)
         await children.stop_all(["slow"])
+
+
+# A service that reports ready on its first run and then dies; its next two starts fail before they are ready (a
+# crash at start-up), the fourth comes up. Each start adds a line to the file given as its argument.
+FLAKY_START = """
+import pathlib, signal, sys, time
+runs = pathlib.Path(sys.argv[1])
+n = len(runs.read_text().splitlines()) if runs.exists() else 0
+runs.write_text("run\\n" * (n + 1))
+if n in (1, 2) or (len(sys.argv) > 2 and n >= 1):
+    sys.exit(3)
+signal.signal(signal.SIGTERM, lambda *_: sys.exit(0))
+print("flaky ready", flush=True)
+time.sleep(0.3 if n == 0 else 60)
+sys.exit(4)
+"""
+
+
+@pytest.mark.asyncio
+async def test_a_restart_that_fails_is_tried_again_until_the_child_is_back(tmp_path, monkeypatch):
+    from marble.services.supervisor import children as children_module
+
+    monkeypatch.setattr(children_module, "RESTART_BACKOFF_S", (0.05, 0.1, 0.1, 0.1))
+    children = Children()
+    runs = tmp_path / "flaky.runs"
+    await children.start(Child("flaky", [sys.executable, "-c", FLAKY_START, str(runs)], ready_timeout_s=30.0))
+    await settle(children, runs, starts=4)
+    c = children.children["flaky"]
+    assert c.proc is not None and c.proc.returncode is None, "the fourth start came up and runs"
+    assert not c.failed and len(c.recovery_s) == 1, "one recovery, after two failed attempts"
+    await children.stop_all(["flaky"])
+
+
+@pytest.mark.asyncio
+async def test_a_child_that_cannot_be_restarted_is_marked_failed_after_every_attempt(tmp_path, monkeypatch):
+    from marble.services.supervisor import children as children_module
+
+    monkeypatch.setattr(children_module, "RESTART_BACKOFF_S", (0.05, 0.05, 0.05))
+    children = Children()
+    runs = tmp_path / "broken.runs"
+    await children.start(Child("broken", [sys.executable, "-c", FLAKY_START, str(runs), "never"],
+                               ready_timeout_s=30.0))
+    async with asyncio.timeout(20):
+        while not children.children["broken"].failed:
+            await asyncio.sleep(0.05)
+    assert len(runs.read_text().splitlines()) == 1 + 3, "the first run and three restart attempts"
+    await children.stop_all(["broken"])

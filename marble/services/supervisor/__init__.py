@@ -172,11 +172,14 @@ async def _watchdog(sup: Supervisor, children: Children, stop: asyncio.Event, gr
 
 
 async def _end_watch(sup: Supervisor, children: Children, stop: asyncio.Event) -> None:
-    """The run ends on a signal, when the plant finished its duration, or when every target is reached."""
+    """The run ends on a signal, when the plant finished its duration, when every target is reached, or when a child
+    could not be brought back (the run would go on without it: marble up then exits 1)."""
     while not stop.is_set():
         plant = children.children.get("plant")
         if sup.done.is_set() or (plant is not None and plant.finished):
             await asyncio.sleep(0.3)  # the last deadline report
+            stop.set()
+        if any(c.failed for c in children.children.values()):
             stop.set()
         await asyncio.sleep(0.05)
 
@@ -189,4 +192,8 @@ def main(config: SupervisorConfig) -> int:
         config.report_path.parent.mkdir(parents=True, exist_ok=True)
         config.report_path.write_text(json.dumps(result, indent=2) + "\n")
         print(f"report written to {config.report_path}", flush=True)
+    if result.get("failed_services"):
+        print(f"marble: ended because {', '.join(result['failed_services'])} could not be restarted "  # type: ignore[arg-type]
+              "(see its log in --log-dir)", file=sys.stderr, flush=True)
+        return 1
     return 0

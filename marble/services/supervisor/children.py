@@ -27,6 +27,12 @@ class Child:
     recovery_s: list[float] = field(default_factory=list)
     ready_line: str = ""
     ready_at: float | None = None  # monotonic time the current process reported ready (None while starting)
+    failed: bool = False  # died, and every restart attempt failed
+
+
+# Pauses before each restart attempt of a child that died: a restart that fails (a crash at start-up, a port still
+# taken, a machine too busy to start it in time) is tried again, longer after each failure.
+RESTART_BACKOFF_S = (0.2, 1.0, 3.0, 8.0)
 
 
 class ChildError(RuntimeError):
@@ -113,14 +119,23 @@ class Children:
         child.restarts += 1
         msg = f"supervisor: {child.name} exited with code {code}; restarting (restart {child.restarts})"
         print(msg, flush=True)
-        await asyncio.sleep(0.2)
-        if self.stopping:  # the run ended meanwhile (e.g. a signal to the whole process group)
-            return
-        try:
-            await self._spawn(child)
+        for attempt, pause_s in enumerate(RESTART_BACKOFF_S, 1):
+            await asyncio.sleep(pause_s)
+            if self.stopping:  # the run ended meanwhile (e.g. a signal to the whole process group)
+                return
+            try:
+                await self._spawn(child)
+            except ChildError as exc:
+                again = attempt < len(RESTART_BACKOFF_S)
+                print(f"supervisor: restart of {child.name} failed: {exc}"
+                      f"{f'; trying again in {RESTART_BACKOFF_S[attempt]:g} s' if again else ''}", flush=True)
+                continue
             child.recovery_s.append(time.monotonic() - died)
-        except ChildError as exc:
-            print(f"supervisor: restart of {child.name} failed: {exc}", flush=True)
+            print(f"supervisor: {child.name} is back ({time.monotonic() - died:.2f} s after it exited)", flush=True)
+            return
+        child.failed = True  # nothing brings it back: the run ends (marble up exits 1) instead of going on without it
+        print(f"supervisor: {child.name} could not be restarted ({len(RESTART_BACKOFF_S)} attempts): ending the run",
+              flush=True)
 
     def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
         proc = self.children[name].proc

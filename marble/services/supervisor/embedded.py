@@ -102,6 +102,7 @@ def report(sup: Supervisor, children: Children, wall_s: float) -> dict[str, obje
         "min_speed_margin_mps": m.min_bound_margin if math.isfinite(m.min_bound_margin) else None,
         "safe_stops": sup.safe_stops,
         "restarts": sum(restarts.values()),
+        "failed_services": sorted(c.name for c in children.children.values() if c.failed),  # could not be restarted
         "restarts_by_service": restarts,
         "recovery_s": recovery,
         "rejected_messages": sum(rejected_by_service.values()),
