@@ -65,8 +65,9 @@ def test_logged_speed_and_efforts_are_the_published_values(invader_recording):
     assert checked >= 200, f"only {checked} of {len(t)} speeds were seen by the test's subscriber"
     for axis in range(3):
         t, tau = read_rows(invader_recording.rrd, f"plots/effort/axis{axis}", "Scalars:scalars")
+        # state 0 is the warm-up's, published until every axis has answered it: several efforts share its seq
         pairs = [(v[0], captured.efforts[(axis, seq_of(ti))].tau) for ti, v in zip(t, tau, strict=True)
-                 if (axis, seq_of(ti)) in captured.efforts]
+                 if (axis, seq_of(ti)) in captured.efforts and seq_of(ti) > 0]
         assert len(t) > 1000 and len(pairs) >= 200, f"axis {axis}: {len(pairs)} of {len(t)} efforts matched"
         logged, published = np.array(pairs).T
         np.testing.assert_allclose(logged, published, rtol=1e-12, err_msg=f"axis {axis} efforts differ")
