@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 from marble import __version__
 from marble.tools import impedance, schemas, status, up
+from marble.tools.config import command as config
 from marble.tools.doctor import command as doctor
 from marble.tools.experiment import command as experiment
 from marble.tools.plots import command as plots
@@ -16,7 +17,7 @@ from marble.tools.soak import command as soak
 from marble.tools.wire import command as wire
 
 # The order of the subcommands in ``marble --help``.
-FEATURES = (up, status, doctor, impedance, schemas, plots, wire, soak, experiment)
+FEATURES = (up, config, status, doctor, impedance, schemas, plots, wire, soak, experiment)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -35,6 +36,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        args = config.with_config_file(parser, args, argv)  # marble up --config FILE: the file under the options
         return int(args.handler(args, parser))
     except KeyboardInterrupt:
         return 130

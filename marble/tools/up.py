@@ -41,13 +41,16 @@ def _auto_rate(args: argparse.Namespace) -> float | None:
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]
     from marble.services.supervisor.cli import add_supervisor_arguments
+    from marble.tools.config.command import add_config_arguments
 
     up = sub.add_parser(
         "up",
         help="start everything locally and run a scenario (the invader demo)",
         description="Starts a zenoh router, the Exudyn plant, three axis workers, the perception "
         "stub and the supervisor as local processes, runs the scenario until Ctrl-C "
-        "or --duration, and prints a summary.",
+        "or --duration, and prints a summary. --config FILE takes the settings from a TOML file "
+        "(marble.example.toml); options given here win over it.",
     )
     add_supervisor_arguments(up, embedded=True)
+    add_config_arguments(up)
     up.set_defaults(handler=cmd_up)
