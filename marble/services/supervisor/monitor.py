@@ -102,7 +102,7 @@ class Monitor:
                 if len(self.violations) < KEPT_VIOLATIONS:
                     self.violations.append({"state_seq": st.seq, "t_s": st.t_s, "cmd_seq": st.cmd_seq,
                                             "speed_mps": speed, "bound_mps": bound})
-                    print(f"supervisor: speed {speed:.4f} m/s over the energy bound {bound:.4f} m/s of command "
+                    print(f"supervisor: speed {speed:.3g} m/s over the energy bound {bound:.3g} m/s of command "
                           f"{st.cmd_seq} (state {st.seq}, t {st.t_s:.3f} s)", flush=True)
         self.clearance.observe(st, self.invaders)
         if self._on_state is not None:

@@ -191,7 +191,9 @@ class Supervisor:
         choice = self.state.choice
         figures.update(choice)
         status: T.Status = "safe_stop" if self.safe_mode else ("ok" if self.monitor.state else "starting")
-        detail = f"{self.mode}, target {self.target_index + 1}/{len(self.scenario.targets)}"
+        n = len(self.scenario.targets)
+        detail = (f"{self.mode}, target {self.target_index + 1}/{n}" if self.target_index < n
+                  else f"{self.mode}, all {n} targets done")
         if self.mode == "hold" and choice:  # the impedance chosen for the task, per eigen-axis (dashboard log)
             detail += "; chosen " + ", ".join(
                 f"m={choice[f'axis{i}_mass_kg']:.2f} kg: k={choice[f'axis{i}_k_n_per_m']:.0f} N/m "
