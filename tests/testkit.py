@@ -58,3 +58,21 @@ class SupervisorOnBus:
     def close(self) -> None:
         self.sup.close()
         self.shell.close()
+
+
+_MACHINE: dict[tuple[float, ...], tuple[float | None, str]] = {}
+
+
+def machine_rate(candidates: tuple[float, ...], max_shape_miss: float = 0.02) -> tuple[float | None, str]:
+    """The highest of ``candidates`` (Hz) at which this machine now holds the loop's bare shape (marble doctor's
+    measurement: 1 ping, 3 pongs over marble's bus) and its cyclic floor within ``max_shape_miss``; None when it
+    holds none. Measured once per session and set of candidates (~10 s); also the figures, for a message."""
+    if candidates not in _MACHINE:
+        from marble.tools.doctor.command import diagnose
+
+        floors = diagnose(candidates, 1.0)
+        held = [f for f in floors if f.shape_miss <= max_shape_miss and f.cyclic_miss <= max_shape_miss]
+        said = ", ".join(f"{f.rate_hz:g} Hz: shape {100 * f.shape_miss:.1f} %, cyclic {100 * f.cyclic_miss:.1f} %"
+                         for f in floors)
+        _MACHINE[candidates] = (max((f.rate_hz for f in held), default=None), said)
+    return _MACHINE[candidates]

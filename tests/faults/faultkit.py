@@ -90,9 +90,10 @@ def module_argv(module: str, *args: str) -> list[str]:
 class Services:
     """Services started one by one on a private router port (the test restarts what dies)."""
 
-    def __init__(self, tmp: Path, robot: str = ROBOT) -> None:
+    def __init__(self, tmp: Path, robot: str = ROBOT, rate_hz: float = RATE_HZ) -> None:
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.robot = robot
+        self.rate_hz = rate_hz
         self.logs = tmp / "logs"
         self.logs.mkdir(parents=True, exist_ok=True)
         self.procs: dict[str, Proc] = {}
@@ -126,7 +127,7 @@ class Services:
             started.append(self.start("perception", "marble.services.perception", "--scenario", "soak", ready=False))
         for p in started:  # started together (each takes seconds to import on a busy machine), ready before the plant
             p.wait_ready()
-        self.start("plant", "marble.services.plant", "--rate", str(RATE_HZ), *RT, *plant_args)
+        self.start("plant", "marble.services.plant", "--rate", str(self.rate_hz), *RT, *plant_args)
 
     def kill(self, name: str, sig: int = signal.SIGKILL) -> float:
         p = self.procs[name]

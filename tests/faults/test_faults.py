@@ -68,8 +68,8 @@ def all_alive(endpoint: str, timeout_s: float) -> bool:
 
 
 @pytest.mark.slow
-def test_each_killed_child_is_restarted_by_the_supervisor_and_motion_resumes(tmp_path):
-    up = MarbleUp(tmp_path, "--scenario", "soak", "--duration", "300", "--rate", str(RATE_HZ))
+def test_each_killed_child_is_restarted_by_the_supervisor_and_motion_resumes(tmp_path, rt_rate):
+    up = MarbleUp(tmp_path, "--scenario", "soak", "--duration", "300", "--rate", str(rt_rate))
     recovered: dict[str, float] = {}
     try:
         up.wait_ready()
@@ -98,7 +98,7 @@ def test_each_killed_child_is_restarted_by_the_supervisor_and_motion_resumes(tmp
                     time.sleep(max(0.0, t_kill + 3.0 - time.monotonic()))
                     after = report_at(deadline, time.monotonic())
                     cycles = after.cycles - before.cycles
-                    assert cycles > RATE_HZ, "the loop went on without the router"
+                    assert cycles > rt_rate, "the loop went on without the router"
                     assert after.cycles_missed - before.cycles_missed < 0.2 * cycles, "and kept its deadlines"
                 else:
                     assert eventually(lambda f=back_at: f() is not None, 30.0), f"{victim} is back in the loop"
@@ -170,8 +170,8 @@ def test_killed_supervisor_leaves_the_axes_holding_and_a_new_one_resumes_motion(
 
 
 @pytest.mark.slow
-def test_router_killed_and_started_again_every_service_reconnects_without_restarting(tmp_path):
-    with Services(tmp_path) as sys_, tap(sys_.endpoint) as t:
+def test_router_killed_and_started_again_every_service_reconnects_without_restarting(tmp_path, rt_rate):
+    with Services(tmp_path, rate_hz=rt_rate) as sys_, tap(sys_.endpoint) as t:
         efforts = t.record(keys.effort(ROBOT, "*"), T.AxisEffort)
         deadline = t.record(keys.deadline(ROBOT), T.DeadlineReport)
         sys_.loop()
@@ -186,11 +186,11 @@ def test_router_killed_and_started_again_every_service_reconnects_without_restar
         time.sleep(3.0)
         after = report_at(deadline, time.monotonic())
         cycles = after.cycles - before.cycles
-        assert cycles > RATE_HZ, "no router: the peers' direct links carry the loop"
+        assert cycles > rt_rate, "no router: the peers' direct links carry the loop"
         missed = (after.cycles_missed - before.cycles_missed) / cycles
         assert missed < max(0.1, 2 * baseline), f"it keeps its deadlines: {missed:.1%} missed, {baseline:.1%} before"
         for axis in range(3):
-            assert sum(e.axis == axis for e in efforts.since(t_kill)) > RATE_HZ, f"axis{axis} kept answering"
+            assert sum(e.axis == axis for e in efforts.since(t_kill)) > rt_rate, f"axis{axis} kept answering"
         t_restart = time.monotonic()
         sys_.start("router", "marble.services.router")
         with tap(sys_.endpoint) as fresh:  # a session that only knows the new router
@@ -211,12 +211,12 @@ def test_router_killed_and_started_again_every_service_reconnects_without_restar
 
 
 @pytest.mark.slow
-def test_dropped_and_delayed_efforts_are_seen_braked_lead_to_the_safe_stop_and_recover(tmp_path):
+def test_dropped_and_delayed_efforts_are_seen_braked_lead_to_the_safe_stop_and_recover(tmp_path, rt_rate):
     fault_after, fault_for = 4.0, 3.0
     axis_args = {1: ("--fault-drop-fraction", "0.9", "--fault-after", str(fault_after), "--fault-for", str(fault_for)),
-                 2: ("--fault-delay-us", str(0.95e6 / RATE_HZ), "--fault-after", str(fault_after), "--fault-for",
+                 2: ("--fault-delay-us", str(0.95e6 / rt_rate), "--fault-after", str(fault_after), "--fault-for",
                      str(fault_for))}  # later than the deadline (90 % of the period), within the period
-    with Services(tmp_path) as sys_, tap(sys_.endpoint) as t:
+    with Services(tmp_path, rate_hz=rt_rate) as sys_, tap(sys_.endpoint) as t:
         deadline = t.record(keys.deadline(ROBOT), T.DeadlineReport)
         health = t.record(keys.health(ROBOT, "supervisor"), T.Health)
         sys_.loop(axis_args=axis_args)
@@ -229,7 +229,7 @@ def test_dropped_and_delayed_efforts_are_seen_braked_lead_to_the_safe_stop_and_r
             "the supervisor resumes once the axes answer again"
         t_ok = health.first_after(t_safe, lambda h: h.status == "ok")
         start, end = report_at(deadline, t0 + fault_after - 0.5), report_at(deadline, t_ok)
-        periods = fault_for * RATE_HZ
+        periods = fault_for * rt_rate
         assert end.missing[1] - start.missing[1] > 0.6 * periods, "deadline monitoring sees axis 1's dropped efforts"
         assert end.brake[1] - start.brake[1] > 0.3 * periods, "the silent axis is braked after one reused effort"
         assert end.late[2] - start.late[2] > 0.2 * periods, "and sees the delayed efforts of axis 2 arrive late"
@@ -242,7 +242,7 @@ def test_dropped_and_delayed_efforts_are_seen_braked_lead_to_the_safe_stop_and_r
         later = report_at(deadline, time.monotonic())
         # during the fault axis 1 was braked in most periods; after it only a scheduling stall of the machine (a
         # burst of host steal time) can brake it, and then for a few periods, not a share of the second
-        assert later.brake[1] - after.brake[1] <= 0.02 * RATE_HZ, "once the fault ends, the brakes stop"
+        assert later.brake[1] - after.brake[1] <= 0.02 * rt_rate, "once the fault ends, the brakes stop"
         print(f"faults: safe stop {t_safe - t0 - fault_after:.2f} s into the fault, resumed "
               f"{t_ok - (t0 + fault_after + fault_for):.2f} s after it ended")
         codes = sys_.stop_all()

@@ -142,7 +142,9 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
     t.add_argument("--max-overrun-rate", type=float, default=0.001, metavar="F",
                    help="the plant's ticks that woke more than half a period late / cycles: the plant (or the "
                    "whole machine) stalled and caught up (default: %(default)s)")
-    t.add_argument("--max-collisions", type=int, default=0, metavar="N", help="(default: %(default)s)")
+    t.add_argument("--max-collisions", type=int, default=0, metavar="N",
+                   help="collisions the arm moved into (an invader running into the arm is counted apart, not judged; "
+                   "default: %(default)s)")
     t.add_argument("--max-rss-growth-mb-per-h", type=float, default=5.0, metavar="MB",
                    help="per process, slope of a line fit (default: %(default)s)")
     t.add_argument("--min-rss-window", type=float, default=600.0, metavar="S",

@@ -54,7 +54,7 @@ def evaluate(r: dict[str, Any], th: Thresholds, *, faults: bool) -> list[Check]:
         rate = stalls["plant_overruns"] / r["cycles"]
         checks.append(Check("plant overruns", "--max-overrun-rate", rate, th.max_overrun_rate,
                             rate <= th.max_overrun_rate, f"{stalls['plant_overruns']} late ticks"))
-    checks.append(Check("collisions (the arm into an invader)", "--max-collisions", r["collisions"], th.max_collisions,
+    checks.append(Check("collisions", "--max-collisions", r["collisions"], th.max_collisions,
                         r["collisions"] <= th.max_collisions))
     services = r["services"]
     fits = {n: s for n, s in services.items() if s["rss_growth_mb_per_h"] is not None}
