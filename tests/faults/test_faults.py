@@ -108,7 +108,7 @@ def test_each_killed_child_is_restarted_by_the_supervisor_and_motion_resumes(tmp
                     before = max((r for r in deadline.messages() if r.stamp_s < wall_kill), key=lambda r: r.stamp_s)
                     after = back_at()
                     down = after.missing[axis] - before.missing[axis]
-                    assert down > 100, f"the plant went on stepping while {victim} was down ({down} periods)"
+                    assert down > 0.2 * rt_rate, f"the plant went on stepping while {victim} was down ({down} periods)"
                     assert after.brake[axis] - before.brake[axis] >= down - 10, \
                         f"the plant braked {victim} from the second missing period on (one reused effort)"
                 assert up.child(victim).pid != pid, f"{victim} is a new process"

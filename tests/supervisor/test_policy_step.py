@@ -270,3 +270,18 @@ def test_the_loops_first_seconds_far_above_the_machines_floor_are_said_once():
     assert len(events) == 1 and "45.00 % of its first 2000 cycles" in events[0], events
     run.deadline = msgspec.structs.replace(run.deadline, cycles=2 * START_CYCLES, cycles_missed=1800)
     assert not run.at(3.1).events, "said once"
+
+
+def test_at_a_low_rate_a_report_full_of_braked_periods_stops_safely_too():
+    """At 125 Hz a deadline report (every 0.1 s) spans 12 periods: 20 braked periods can never be in one. 40 % of the
+    periods between two reports braked is the safe stop there; at 1 kHz the threshold stays 20."""
+    run = Run()
+    run.deadline = msgspec.structs.replace(deadline((0, 0, 0), 0.0), cycles=0, rate_hz=125.0)
+    run.at(0.0)
+    run.deadline = msgspec.structs.replace(deadline((0, 4, 0), 0.1), cycles=12, rate_hz=125.0)
+    run.at(0.025)
+    assert not run.state.safe_mode, "4 of 12 periods braked (33 %): not yet"
+    run.deadline = msgspec.structs.replace(deadline((0, 4 + 5, 0), 0.2), cycles=24, rate_hz=125.0)
+    out = run.at(0.05)
+    assert run.state.safe_mode and out.events == ("repeated deadline misses (5 braked periods): safe stop",), \
+        "5 of 12 periods braked (42 %): the safe stop"

@@ -11,7 +11,8 @@ A command is due when ``command_period_s`` of simulated time has passed since th
 so a lockstep run re-commands at the same simulated instants as a real-time one); a plant whose clock went back
 was restarted, and is commanded at once. At each command, in this order:
 
-* **deadlines**: ``safe_stop_brakes`` braked periods of one axis between two deadline reports stop safely; the
+* **deadlines**: ``safe_stop_brakes`` braked periods of one axis between two deadline reports (or 40 % of the
+  periods between them, when that is fewer: a report every 0.1 s holds 12 periods at 125 Hz) stop safely; the
   safe stop is left once no axis was braked for ``safe_release_s`` of wall time;
 * **interface force**: a measured ``|f_contact|`` above the envelope's limit stops safely (released the same way);
 * **targets**: near a target (``reach_tol_m``) and slow (``settle_speed_mps``) for ``settle_time_s`` of simulated
@@ -85,6 +86,7 @@ class SupervisorState:
     safe_mode: bool = False
     safe_stops: int = 0
     last_brakes: tuple[int, int, int] | None = None  # braked periods per axis in the previous deadline report
+    last_cycles: int = 0  # its cycle count
     healthy_since: float = 0.0  # monotonic: the last braked period or force over the limit
     envelope_refusals: int = 0  # own commands replaced by a safe stop because they left the envelope
     refusing: bool = False
@@ -135,6 +137,7 @@ def step(state: SupervisorState, inputs: StepInputs, p: StepParams) -> tuple[Sup
     return s, StepOutput(cmd, bound, tuple(events))
 
 
+SAFE_STOP_SHARE = 0.4  # ... or this share of the periods between two reports, when that is fewer (low rates)
 START_CYCLES = 2000  # the loop's first seconds: judged once this many cycles were stepped
 SLOW_FACTOR = 10.0  # ... and found slow at this many times the machine's floor
 SLOW_MISS = 0.01  # ... or, with no floor measured, above this miss rate
@@ -170,7 +173,10 @@ def _check_deadlines(s: SupervisorState, dl: T.DeadlineReport | None, mono_s: fl
         return
     if s.last_brakes is not None:
         new_brakes = max(b - a for a, b in zip(s.last_brakes, dl.brake, strict=True))
-        if new_brakes >= p.safe_stop_brakes and not s.safe_mode:
+        # a report covers a tenth of a second: 100 periods at 1 kHz, 12 at 125 Hz, where 20 could never be braked
+        span = max(0, dl.cycles - s.last_cycles)
+        threshold = min(p.safe_stop_brakes, max(1, math.ceil(SAFE_STOP_SHARE * span)))
+        if new_brakes >= threshold and not s.safe_mode:
             s.safe_mode = True
             s.safe_stops += 1
             events.append(f"repeated deadline misses ({new_brakes} braked periods): safe stop")
@@ -179,7 +185,7 @@ def _check_deadlines(s: SupervisorState, dl: T.DeadlineReport | None, mono_s: fl
         elif s.safe_mode and mono_s - s.healthy_since > p.safe_release_s:
             s.safe_mode = False
             events.append("axes healthy again: resuming")
-    s.last_brakes = dl.brake
+    s.last_brakes, s.last_cycles = dl.brake, dl.cycles
 
 
 def _check_interface_force(s: SupervisorState, st: T.PlantState, mono_s: float, p: StepParams,
