@@ -9,6 +9,8 @@ the machine holds well enough; where it holds none, the test is skipped with the
 
 from __future__ import annotations
 
+import os
+
 import pytest
 from testkit import machine_rate
 
@@ -17,7 +19,10 @@ CANDIDATE_RATES = (500.0, 250.0, 125.0)
 
 @pytest.fixture
 def rt_rate() -> float:
-    """The rate to run a real-time fault test at, or a skip saying why there is none."""
+    """The rate to run a real-time fault test at, or a skip saying why there is none. ``MARBLE_FAULT_RATE=HZ``
+    runs them at that rate instead (to check the tests themselves at each candidate rate)."""
+    if forced := os.environ.get("MARBLE_FAULT_RATE"):
+        return float(forced)
     rate, said = machine_rate(CANDIDATE_RATES)
     if rate is None:
         pytest.skip(f"this machine holds none of {', '.join(f'{r:g}' for r in CANDIDATE_RATES)} Hz now ({said})")
