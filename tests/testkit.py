@@ -69,10 +69,11 @@ def machine_rate(candidates: tuple[float, ...], max_shape_miss: float = 0.02) ->
     holds none. Measured once per session and set of candidates (~10 s); also the figures, for a message."""
     if candidates not in _MACHINE:
         from marble.tools.doctor.command import diagnose
+        from marble.tools.doctor.verdict import best_rate
 
         floors = diagnose(candidates, 1.0)
-        held = [f for f in floors if f.shape_miss <= max_shape_miss and f.cyclic_miss <= max_shape_miss]
+        best = best_rate(floors, max_miss=max_shape_miss)
         said = ", ".join(f"{f.rate_hz:g} Hz: shape {100 * f.shape_miss:.1f} %, cyclic {100 * f.cyclic_miss:.1f} %"
                          for f in floors)
-        _MACHINE[candidates] = (max((f.rate_hz for f in held), default=None), said)
+        _MACHINE[candidates] = (None if best is None else best.rate_hz, said)
     return _MACHINE[candidates]

@@ -25,6 +25,13 @@ def test_the_highest_rate_whose_bare_loop_shape_holds_is_chosen():
     assert best is not None and best.rate_hz == 500, "1 kHz misses 2 % bare; 2 kHz leaves no time for the work"
 
 
+def test_a_looser_miss_limit_picks_the_highest_rate_within_it():
+    floors = [floor(250), floor(500, shape=0.015), floor(1000, cyclic=0.03)]
+    best = best_rate(floors, max_miss=0.02)
+    assert best is not None and best.rate_hz == 500, "1.5 % is within 2 %; 1 kHz's cyclic floor of 3 % is not"
+    assert best_rate(floors) is not None and best_rate(floors).rate_hz == 250, "the strict judgement: 250 Hz"  # type: ignore[union-attr]
+
+
 def test_no_rate_holds_on_a_machine_that_misses_everywhere():
     assert best_rate([floor(500, shape=0.03), floor(1000, shape=0.2)]) is None
 

@@ -41,7 +41,7 @@ def cmd_doctor(args: argparse.Namespace, _: argparse.ArgumentParser) -> int:
               f"{f.shape_p50_us:>6.0f} us  {f.shape_p99_us:>6.0f}  {f.period_us:>6.0f}  "
               f"{'yes' if f.holds else 'no'}")
     print(f"\ncyclic floor: ticks a do-nothing real-time thread woke more than a period late; loop shape: paced round "
-          f"trips of 1 ping and 3 pongs over marble's bus longer than a period. A rate holds when the shape misses "
+          f"trips of 1 ping and 3 pongs over marble's bus longer than a period. A rate holds when both miss "
           f"<= {100 * MAX_SHAPE_MISS:g} % and its p99 leaves {100 * (1 - MAX_SHAPE_P99_SHARE):.0f} % of the period "
           "for the loop's work.")
     if best is None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-# A rate is held when the loop's bare shape misses at most this share of its periods ...
+# A rate is held when the loop's bare shape and the cyclic floor miss at most this share of their periods ...
 MAX_SHAPE_MISS = 0.005
 # ... and its round trip's p99 leaves this share of the period for the work the loop does in it (marble's own
 # work per cycle: the plant's step, four decodes and encodes, the axis laws)
@@ -33,10 +33,11 @@ class Floor:
 
     @property
     def holds(self) -> bool:
-        return self.shape_miss <= MAX_SHAPE_MISS and self.shape_p99_us <= MAX_SHAPE_P99_SHARE * self.period_us
+        return self.least_miss <= MAX_SHAPE_MISS and self.shape_p99_us <= MAX_SHAPE_P99_SHARE * self.period_us
 
 
-def best_rate(floors: Sequence[Floor]) -> Floor | None:
-    """The highest rate the machine holds, or None when it holds none of them."""
-    held = [f for f in floors if f.holds]
+def best_rate(floors: Sequence[Floor], max_miss: float | None = None) -> Floor | None:
+    """The highest rate the machine holds (``Floor.holds``), or, with ``max_miss``, the highest whose least miss rate
+    is at most that (a looser judgement, e.g. for tests that tolerate a few missed deadlines); None when none."""
+    held = [f for f in floors if (f.holds if max_miss is None else f.least_miss <= max_miss)]
     return max(held, key=lambda f: f.rate_hz) if held else None
