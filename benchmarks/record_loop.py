@@ -63,7 +63,7 @@ def run(rate: float, duration: float, port: int, record: bool) -> dict[str, obje
         result: dict[str, object] = {"recorded": record}
         if rec is not None:
             time.sleep(1.0)  # the last health and deadline reports
-            rec.send_signal(signal.SIGINT)
+            rec.send_signal(signal.SIGTERM)  # (SIGINT is ignored in a background job)
             result["recorder_exit"] = rec.wait(timeout=120)
             counts, claims = counts_and_claims(out)
             result["counts"], result["claims"] = counts, claims

@@ -36,6 +36,11 @@ DEFAULT_LEASE_MS = 1000
 # about a second, whatever its downtime (zenoh's default backoff grows to 4 s).
 RETRY_PERIOD_INIT_MS = 250
 RETRY_PERIOD_MAX_MS = 1000
+# Express (real-time) messages waiting per link: zenoh's default of 2 dropped the third of a burst sent from one
+# callback, after blocking that callback for its drop timeout (1 ms): a process of several axes lost efforts, and
+# a recorder beside the plant lost a few per minute (tests/runtime: a burst of 3 per sample, 3000 samples: 2036 of
+# 9000 arrived with 2, 9000 with 16). 16 is zenoh's maximum; the batches behind it are allocated lazily.
+REALTIME_QUEUE = 16
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,7 +131,7 @@ class BusConfig:
             "period_max_ms": RETRY_PERIOD_MAX_MS,
             "period_increase_factor": 2,
         }
-        link: dict[str, Any] = {"tx": {"lease": self.lease_ms}}
+        link: dict[str, Any] = {"tx": {"lease": self.lease_ms, "queue": {"size": {"real_time": REALTIME_QUEUE}}}}
         transport: dict[str, Any] = {
             "link": link,
             "unicast": {"lowlatency": self.lowlatency, "qos": {"enabled": not self.lowlatency}},

@@ -38,6 +38,22 @@ sys.stdin.read()
 bus.close()
 """
 
+BURST_SCRIPT = """
+import sys
+import marble.runtime.config as config
+config.REALTIME_QUEUE = int(sys.argv[2])
+from marble.runtime import BusConfig, open_bus
+bus = open_bus(BusConfig(connect=(sys.argv[1],)))
+pubs = [bus.publisher(f"test/burst/pong/{i}", realtime=True) for i in range(3)]
+def answer(sample):
+    for p in pubs:
+        p.put(b"x" * 100)
+bus.subscribe("test/burst/ping", answer, realtime=True)
+print("burst ready", flush=True)
+sys.stdin.read()
+bus.close()
+"""
+
 
 class Child:
     """A child process whose stdout lines are collected by a thread (so waits can time out)."""
@@ -236,6 +252,37 @@ def _watch(bus: ZenohBus, key_expr: str) -> tuple[dict[str, float], dict[str, fl
 
     bus.watch_liveliness(key_expr, on_change)
     return appeared, gone
+
+
+@pytest.mark.parametrize(("queue", "all_arrive"), [(None, True), (2, False)], ids=["marble", "zenoh-default-2"])
+def test_a_burst_of_realtime_messages_from_one_callback_reaches_every_subscriber(
+    endpoint: str, router: Child, queue: int | None, all_arrive: bool
+) -> None:
+    """An axis process of several axes (or one effort to the plant and to a recorder) sends several express
+    messages from one callback. zenoh queues at most `transport.link.tx.queue.size.real_time` of them per link
+    and drops the rest; marble raises it from zenoh's 2 (the second case shows what 2 did)."""
+    from marble.runtime.config import REALTIME_QUEUE
+
+    responder = Child(["-c", BURST_SCRIPT, endpoint, str(queue or REALTIME_QUEUE)])
+    try:
+        responder.wait_line("burst ready")
+        with open_bus(BusConfig(connect=(endpoint,))) as a, open_bus(BusConfig(connect=(endpoint,))) as c:
+            counts = [0, 0]
+            a.subscribe("test/burst/pong/**", lambda s: counts.__setitem__(0, counts[0] + 1), realtime=True)
+            c.subscribe("test/burst/pong/**", lambda s: counts.__setitem__(1, counts[1] + 1), realtime=True)
+            ping = a.publisher("test/burst/ping", realtime=True)
+            assert eventually(lambda: (ping.put(b"p"), time.sleep(0.02), min(counts) >= 3)[-1], 10.0), counts
+            time.sleep(0.2)
+            counts[:] = [0, 0]
+            pings = 500
+            for _ in range(pings):
+                ping.put(b"p")
+                time.sleep(0.002)
+            assert eventually(lambda: min(counts) >= 3 * pings, 2.0) == all_arrive, (
+                f"{counts} of {3 * pings} per subscriber arrived (queue {queue or REALTIME_QUEUE})"
+            )
+    finally:
+        responder.stop()
 
 
 @pytest.mark.parametrize(

@@ -314,10 +314,12 @@ class AxisGroup:
     bus's threads inherit it, and closed last). One stop event for all: a signal stops every axis.
 
     With several axes the efforts go out in the bus's ordinary batches, not as express real-time messages: the
-    axes answer a state one after another on zenoh's network thread, which sends nothing until they are done, and
-    its queue of express messages per link holds two, so the third effort waited out zenoh's drop timeout (1 ms)
-    and was dropped (two of four efforts reached the plant). In a batch, all G leave together once the last axis
-    has answered (panda as 4 + 3 axes, lockstep on 2 cores: 5 s simulated in 7.1 s wall, 14.7 s as 7 processes)."""
+    axes answer a state one after another on zenoh's network thread, which sends nothing until they are done. With
+    zenoh's default queue of two express messages per link the third effort waited out the drop timeout (1 ms) and
+    was dropped; marble's queue now holds 16 (``marble.runtime.config.REALTIME_QUEUE``), and express efforts then
+    arrive, but the loop missed more (panda as 4 + 3 axes at 1 kHz, 15 s, twice each, same run: 27-29 % express
+    against 18 % batched). In a batch, all G leave together once the last axis has answered (lockstep on 2 cores:
+    5 s simulated in 7.1 s wall, 14.7 s as 7 processes)."""
 
     def __init__(self, config: AxisConfig, bus: Bus | None = None) -> None:
         if config.group < 1:
