@@ -26,7 +26,7 @@ from marble.messages import keys
 from marble.runtime.bridge import AsyncSubscription, Wake
 from marble.runtime.logs import StatusLine
 from marble.runtime.service import ServiceShell
-from marble.services.supervisor.children import Children
+from marble.services.supervisor.children import Child, Children
 from marble.services.supervisor.embedded import (
     axis_child_name,
     axis_groups,
@@ -158,32 +158,54 @@ async def _task_loop(sup: Supervisor, stop: asyncio.Event) -> None:
                 sup.take_task(await asyncio.wait_for(tasks.get(), 0.25))
 
 
-async def _watchdog(sup: Supervisor, children: Children, stop: asyncio.Event, grace_s: float = 1.5) -> None:
+async def _watchdog(sup: Supervisor, children: Children, stop: asyncio.Event, grace_s: float = 1.5,
+                    period_s: float = 0.05) -> None:
     """A child whose liveliness token vanished while its process lives is hung (its lease expired): kill it, and
     the restart follows from its exit like any crash. A child of several axes is hung when one of their tokens is.
 
     Only a process that reported ready is judged, and no earlier than ``grace_s`` after that: a restarted child
     declares its token just before it says it is ready, and until then the token's absence is the old process's
-    (a restart that took longer than the grace on a slow machine was killed as hung, and the restart failed)."""
+    (a restart that took longer than the grace on a slow machine was killed as hung, and the restart failed).
+    The loss is said when it is seen (within ``period_s``), the kill follows ``grace_s`` later unless the token came
+    back: a supervisor that was itself stopped (SIGSTOP 5 s) saw the plant's token go as its expired links closed,
+    and come back 0.05 s later."""
     gone_since: dict[str, float] = {}
+    said: set[str] = set()  # losses said (of a child ready for longer than the grace), until it is back or killed
     while not stop.is_set():
-        await asyncio.sleep(0.25)
+        await asyncio.sleep(period_s)
         now = time.monotonic()
         for name, child in children.children.items():
             lost = any(sup.monitor.alive.get(token) is False for token in child.tokens)
             running = child.proc is not None and child.proc.returncode is None
             ready_at = child.ready_at
             if lost and running and ready_at is not None and child.restart and not children.stopping:
+                if name not in gone_since and now - ready_at > grace_s and not _finishing(sup, child):
+                    said.add(name)
+                    log.warning("%s lost its liveliness token but still runs: hung? killing it in %g s unless it "
+                                "comes back", name, grace_s)
                 since = max(gone_since.setdefault(name, now), ready_at)
                 if now - since > grace_s:
                     log.warning("%s lost its liveliness token %g s ago but still runs: hung; killing it", name,
                                 grace_s)
                     children.kill(name)
                     gone_since.pop(name)
+                    said.discard(name)
                     for token in child.tokens:
                         sup.monitor.alive.pop(token, None)
             else:
                 gone_since.pop(name, None)
+                if name in said and (not lost or not running):
+                    said.discard(name)
+                    if running:
+                        log.info("%s has its liveliness token again: not killed", name)
+
+
+def _finishing(sup: Supervisor, child: Child) -> bool:
+    """The plant closes its token as it ends its ``--duration``: that loss is its clean exit on the way, not a hang."""
+    if not child.finishes:
+        return False
+    duration_s, state = sup.config.duration_s, sup.monitor.state
+    return duration_s is not None and state is not None and state.t_s >= duration_s - 0.1
 
 
 async def _end_watch(sup: Supervisor, children: Children, stop: asyncio.Event) -> None:

@@ -8,6 +8,7 @@ import math
 from marble.messages import types as T
 from marble.messages.validate import envelope_arguments
 from marble.robot import DEFAULT_MODEL
+from marble.runtime.config import DEFAULT_LEASE_MS
 from marble.services.supervisor import identity
 from marble.services.supervisor.children import Child, Children, python_module
 from marble.services.supervisor.supervisor import Supervisor, SupervisorConfig
@@ -20,10 +21,19 @@ def child_bus_args(config: SupervisorConfig, role: str) -> list[str]:
     return identity.child_bus_args(role, config.tls_dir, config.common.bus.config_file)
 
 
+def lease_args(config: SupervisorConfig) -> list[str]:
+    """``--lease-ms`` for every child when it is not the default. A node is declared gone by the others after the
+    lease it announces itself, not theirs: a hung plant is seen after the plant's lease, whatever the supervisor's
+    (measured, zenoh 1.10.2: ``marble up --lease-ms 300`` that kept it to itself saw a SIGSTOPped plant go after
+    1.0 s, the default lease; handed on, after 0.3 s)."""
+    lease_ms = config.common.bus.lease_ms
+    return [] if lease_ms == DEFAULT_LEASE_MS else ["--lease-ms", str(lease_ms)]
+
+
 def router_child(config: SupervisorConfig) -> Child:
     lowlatency = ["--lowlatency"] if config.common.bus.lowlatency else []
     return Child("router", python_module("marble.services.router", "--listen", config.router_endpoint, *lowlatency,
-                                         *child_bus_args(config, "router")))
+                                         *lease_args(config), *child_bus_args(config, "router")))
 
 
 def axis_groups(n_axes: int, per_worker: int = 1) -> list[range]:
@@ -41,6 +51,7 @@ def service_children(config: SupervisorConfig) -> list[Child]:
     common = ["--robot", config.common.robot, "--connect", config.router_endpoint]
     if config.common.bus.lowlatency:
         common.append("--lowlatency")
+    common += lease_args(config)
     common += list(config.extra_service_args)
     plant = ["--rate", str(config.rate_hz), "--clock", config.clock]
     if config.duration_s is not None:
