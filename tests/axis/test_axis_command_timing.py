@@ -12,7 +12,7 @@ import numpy as np
 
 from marble.messages import keys
 from marble.messages import types as T
-from marble.messages.codec import encode
+from marble.messages.codec import Decoder, encode
 from marble.runtime.bus import Sample
 from marble.runtime.memory import MemoryNetwork
 from marble.runtime.service import CommonConfig, ServiceShell
@@ -105,3 +105,26 @@ def test_with_no_states_flowing_a_command_is_taken_up_at_once_and_a_waiting_one_
     states.stop()
     assert worker.active.seq == 4
     assert ALIGN_WAIT_S * 0.9 <= done[0] - t0 < ALIGN_FLOWING_S, "waited for a slack that never came, then took it"
+
+
+def _late_command(seq: int, robot: str, age_s: float) -> Sample:
+    inv = [T.Invader(id=1, position=(0.45, 0.1, 0.7), radius=0.05)]
+    cmd, _ = reach_command(seq, time.time() - age_s, (0.6, 0.0, 0.7), inv, np.array(Q), np.array(QD), PolicyParams())
+    return Sample(keys.impedance(robot), encode(cmd), MSGPACK, None)
+
+
+def test_a_command_that_comes_after_its_time_to_live_is_dropped_reported_and_the_one_in_force_stays():
+    """A healed partition delivers the commands a link held all at once: applying them one per period replayed a
+    stale plan, and the arm beat the energy bounds computed for it (tests/netns). One past its ttl is dropped."""
+    worker, shell = _worker()
+    errors: list[T.ErrorReport] = []
+    decoder = Decoder(T.ErrorReport)
+    shell.bus.subscribe(keys.error(shell.robot), lambda s: errors.append(decoder.decode(s.payload)))
+    worker.take_command(_command(5, shell.robot))
+    assert worker.active is not None and worker.active.seq == 5
+    worker.take_command(_late_command(6, shell.robot, age_s=2.0))
+    assert worker.active.seq == 5, "the command in force stays"
+    assert worker.stale == 1 and worker.status()[2]["stale_dropped"] == 1.0
+    assert len(errors) == 1 and errors[0].seq == 6 and "past its time to live" in errors[0].reason, errors
+    worker.take_command(_late_command(7, shell.robot, age_s=0.3))  # late, but within ttl + STALE_AFTER_TTL_S
+    assert worker.active.seq == 7 and worker.stale == 1

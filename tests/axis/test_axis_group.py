@@ -118,7 +118,7 @@ def test_a_group_of_one_is_the_single_axis_worker_of_today():
 
 
 def test_a_process_of_several_axes_sends_its_efforts_batched_and_a_single_axis_express():
-    """Express messages queue two per link on zenoh's network thread: the third effort of one state was dropped."""
+    """Several axes in one process send their efforts in one batch (express: more misses, measured in AxisGroup)."""
     net = MemoryNetwork()
     group, single = AxisGroup(AxisConfig(axis=0, group=3), net.bus()), AxisGroup(AxisConfig(axis=0), net.bus())
     assert [w._pub.realtime for w in group.workers] == [False] * 3, "several axes: ordinary batches"

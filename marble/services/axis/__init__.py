@@ -65,6 +65,10 @@ from marble.services.axis.step import (
 ALIGN_FLOWING_S = 0.05  # states are flowing if one was answered this recently
 FADE_ALPHA = 1.0 - math.exp(-1.0 / FADE_PERIODS)  # a new command's share grows by this much of the rest per period
 ALIGN_WAIT_S = 0.02  # the longest a command waits for the slack after an effort
+# A command that comes more than its time to live plus this after its stamp is dropped (reported): a link that held
+# it (a partition healing delivered 25-35 queued commands at once, and the axes applied them one per period, the
+# arm then beating the bound computed for them). Hosts' clocks must agree to within this.
+STALE_AFTER_TTL_S = 0.25
 _NO_FIELD = scalar.PointField.of(Field())  # what a holding axis applies: no potential, damping only
 
 
@@ -164,6 +168,7 @@ class AxisWorker:
         self.holding = True
         self.refused = 0  # commands refused by the envelope's speed bound
         self.lowered = 0  # commands over the speed limit accepted because they lower the bound in force
+        self.stale = 0  # commands dropped: they came after their time to live (STALE_AFTER_TTL_S)
         self.limiter = Limiter(self.params, config.envelope)
         self._arm_limit = self.kin.effort_limit[config.axis]
         self._m_min = self.kin.min_end_point_mass()
@@ -199,6 +204,13 @@ class AxisWorker:
     def take_command(self, sample: Sample) -> None:
         cmd = self.shell.boundary.decode(self._commands, sample.key, sample.payload, sample.encoding)
         if cmd is None:
+            return
+        age = time.time() - cmd.stamp_s
+        if age > cmd.ttl_s + STALE_AFTER_TTL_S:
+            self.stale += 1
+            self.shell.boundary.reject(sample.key, f"command {cmd.seq} came {age:.2f} s after its stamp, past its time "
+                                       f"to live ({cmd.ttl_s:g} s; a link that held it, or clocks more than "
+                                       f"{STALE_AFTER_TTL_S:g} s apart): dropped, the command in force stays", cmd.seq)
             return
         active = compile_command(cmd, time.monotonic(), self.params)  # a re-sent seq refreshes its time-to-live
         state = self._state
@@ -289,7 +301,7 @@ class AxisWorker:
     def status(self) -> tuple[T.Status, str, dict[str, float]]:
         lim = self.limiter
         figures = {"answered": float(self.answered), "refused_speed": float(self.refused),
-                   "accepted_lowering_bound": float(self.lowered),
+                   "accepted_lowering_bound": float(self.lowered), "stale_dropped": float(self.stale),
                    "force_limited": float(lim.force_limited), "rate_limited": float(lim.rate_limited),
                    "max_force_n": lim.max_force_n}
         if self._fault is not None:
