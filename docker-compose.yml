@@ -5,6 +5,9 @@
 #                              http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9876%2Fproxy
 #   docker-compose down        stop and remove everything (a few seconds)
 #
+# This file runs the paper's 3-axis arm (rrp). Another arm adds its axes and tells every service its model:
+#   docker-compose -f docker-compose.yml -f deploy/compose.panda.yml up     (7 axes; deploy/compose.ur5.yml: 6)
+#
 # Needs docker-compose >= 1.28 (v1) or Docker Compose v2: this file uses the Compose Specification (no
 # `version:` key) with extension fields and YAML merge keys.
 #
@@ -48,6 +51,7 @@ x-marble: &marble
 # Every process joins the bus through the router; a peer also listens on a port of its own for direct links.
 x-bus-env: &bus-env
   MARBLE_ROBOT: ${MARBLE_ROBOT:-arm1}
+  MARBLE_MODEL: rrp  # the arm every service computes for; deploy/compose.<model>.yml sets another (and its axes)
   MARBLE_CONNECT: tcp/${MARBLE_ROUTER_HOST:-127.0.0.1}:${MARBLE_ROUTER_PORT:-7447}
   MARBLE_LISTEN: ${MARBLE_LISTEN:-tcp/127.0.0.1:0}
   MARBLE_LOWLATENCY: ${MARBLE_LOWLATENCY:-false}
@@ -160,8 +164,7 @@ services:
     <<: *marble
     profiles: ["ros2"]
     network_mode: host
-    command: ["python", "-m", "marble.services.ros2", "--domain-id", "${ROS_DOMAIN_ID:-0}",
-              "--model", "${MARBLE_MODEL:-rrp}"]
+    command: ["python", "-m", "marble.services.ros2", "--domain-id", "${ROS_DOMAIN_ID:-0}"]
     environment:
       <<: *bus-env
     depends_on: [router]

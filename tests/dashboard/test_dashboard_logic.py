@@ -12,7 +12,8 @@ from marble.core import arm, fields
 from marble.messages import types as T
 from marble.messages.boundary import Boundary
 from marble.messages.codec import encode
-from marble.robot.arm import RRPArm
+from marble.robot.arm import RRPArm, arm_model
+from marble.robot.links import link_radius_m
 from marble.runtime.bus import Sample
 from marble.services.dashboard import frames
 from marble.services.dashboard.logic import ARM_PERIOD_S, FIELD_PERIOD_S, SCALAR_EVERY, DashboardLogic
@@ -24,6 +25,77 @@ def test_arm_points_end_at_the_forward_kinematics_and_start_at_the_shoulder():
     assert pts[1] == pytest.approx([0.0, 0.0, arm.ArmParams().shoulder_height_m])
     assert pts[2] == pytest.approx(arm.forward_kinematics(q))
     assert np.linalg.norm(pts[2] - pts[1]) == pytest.approx(0.7), "the boom is as long as the slide's radius"
+
+
+def rotate(quaternion_xyzw: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``v`` turned by a unit quaternion (x y z w): ``v + 2 w (u x v) + 2 u x (u x v)``."""
+    u, w = np.asarray(quaternion_xyzw[:3]), float(quaternion_xyzw[3])
+    return np.asarray(v + 2.0 * w * np.cross(u, v) + 2.0 * np.cross(u, np.cross(u, v)))
+
+
+def capsule_ends(c: frames.Capsules) -> np.ndarray:
+    """(l, 2, 3) where Rerun draws each capsule's axis: from its translation along its turned +z."""
+    z = np.array([0.0, 0.0, 1.0])
+    ends = [c.starts[k] + c.lengths[k] * rotate(c.rotations[k], z) for k in range(len(c.lengths))]
+    return np.stack((c.starts, np.array(ends).reshape(-1, 3)), axis=1)
+
+
+def arm_frame(model: str, q: np.ndarray) -> tuple[DashboardLogic, list]:
+    kin = arm_model(model)
+    x = kin.fk(q)
+    logic = DashboardLogic(Boundary("test"), model=model)
+    zero = (0.0,) * kin.n
+    st = T.PlantState(seq=0, t_s=0.0, stamp_s=0.0, q=tuple(float(v) for v in q), qd=zero,
+                      x=(float(x[0]), float(x[1]), float(x[2])), v=(0.0, 0.0, 0.0), tau=zero)
+    scene, _ = logic.ingest({"state": [Sample("marble/a/observe", encode(st))]})
+    return logic, scene.arm_frames
+
+
+@pytest.mark.parametrize("model", ["rrp", "panda"])
+def test_each_link_is_drawn_as_the_capsule_the_whole_arm_avoidance_assumes(model):
+    kin = arm_model(model)
+    rng = np.random.default_rng(7)
+    for _ in range(20):
+        q = rng.uniform(kin.q_min, kin.q_max)
+        logic, (frame,) = arm_frame(model, q)
+        segments = kin.link_segments(q)
+        caps = frame.links
+        assert len(caps.lengths) == len(segments) == len(kin.link_radii()), "one capsule per link"
+        np.testing.assert_allclose(capsule_ends(caps), segments, atol=1e-12,
+                                   err_msg="a capsule's axis runs from its link's start to its end")
+        np.testing.assert_allclose(caps.lengths, np.linalg.norm(segments[:, 1] - segments[:, 0], axis=1), atol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(caps.rotations, axis=1), 1.0, atol=1e-12,
+                                   err_msg="unit quaternions")
+        np.testing.assert_allclose(frame.joints, kin.points(q), atol=1e-12,
+                                   err_msg="the capsules join at the model's points, base first, end-point last")
+    assert logic.link_radii_m == pytest.approx(kin.link_radii()), "the radii the avoidance uses"
+    assert logic.link_radii_m == pytest.approx([link_radius_m(model)] * len(kin.link_radii()))
+
+
+def test_rrp_is_drawn_as_its_column_and_its_boom():
+    q = np.array([0.4, 0.2, 0.7])
+    _, (frame,) = arm_frame("rrp", q)
+    h = arm.ArmParams().shoulder_height_m
+    assert frame.links.lengths == pytest.approx([h, 0.7]), "the column is the shoulder's height, the boom the slide's"
+    assert frame.links.starts == pytest.approx(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, h]]))
+    assert capsule_ends(frame.links)[1, 1] == pytest.approx(arm.forward_kinematics(q)), "the boom ends at the end-point"
+
+
+def test_panda_capsules_at_rest_are_its_shipped_link_lengths():
+    _, (frame,) = arm_frame("panda", np.zeros(7))
+    # Franka's modified DH at q = 0: d1 = 0.333, d3 = 0.316, a4 = 0.0825, |(a5, d5)|, a7 = 0.088, flange 0.107
+    assert frame.links.lengths == pytest.approx([0.333, 0.316, 0.0825, math.hypot(0.0825, 0.384), 0.088, 0.107])
+    assert frame.links.starts[0] == pytest.approx([0.0, 0.0, 0.0]) and frame.links.starts[1] == pytest.approx(
+        [0.0, 0.0, 0.333]), "base, then the shoulder on the column"
+
+
+def test_capsule_rotation_points_local_z_along_the_link_even_straight_down_or_for_no_length():
+    segments = np.array([[[0, 0, 0], [0, 0, 2]], [[1, 1, 1], [1, 1, 0]], [[0, 0, 0], [3, 0, 0]], [[1, 2, 3], [1, 2, 3]],
+                         [[0, 0, 0], [1e-12, 0, -1]]], dtype=float)
+    c = frames.capsules(segments)
+    assert c.lengths == pytest.approx([2.0, 1.0, 3.0, 0.0, 1.0])
+    np.testing.assert_allclose(capsule_ends(c), segments, atol=1e-9)
+    assert c.rotations[3] == pytest.approx([0.0, 0.0, 0.0, 1.0]), "a link of no length is a ball: no rotation"
 
 
 def test_slice_plane_faces_the_arm_and_passes_through_the_end_point():
@@ -122,3 +194,20 @@ def test_mode_log_records_status_changes_and_the_supervisors_mode_only():
     assert texts == [("axis0: ok (command 1 in force)", "INFO"), ("supervisor: ok (reach, target 1/5)", "INFO"),
                      ("supervisor: ok (reach, target 2/5)", "INFO"),
                      ("supervisor: safe_stop (safe_stop, target 2/5)", "ERROR")]
+
+
+def test_every_axis_of_a_seven_axis_arm_is_plotted():
+    kin = arm_model("panda")
+    logic = DashboardLogic(Boundary("test"), model="panda")
+    tau = tuple(float(i) for i in range(7))
+    x = kin.fk(np.zeros(7))
+    st = T.PlantState(seq=0, t_s=0.0, stamp_s=0.0, q=(0.0,) * 7, qd=(0.0,) * 7,
+                      x=(float(x[0]), float(x[1]), float(x[2])), v=(0.0, 0.0, 0.0), tau=tau)
+    dl = T.DeadlineReport(stamp_s=0.0, t_s=0.1, rate_hz=1000.0, clock="lockstep", cycles=100,
+                          on_time=(100,) * 6 + (90,), late=(0,) * 7, missing=(0,) * 7, brake=(0,) * 7, overruns=0,
+                          latency_us=T.Latency(p50=1.0, p99=2.0, max=3.0))
+    _, batch = logic.ingest({"state": [Sample("marble/a/observe", encode(st))],
+                             "deadline": [Sample("marble/a/deadline", encode(dl))]})
+    assert [batch.series[f"plots/effort/axis{i}"][1] for i in range(7)] == [[float(i)] for i in range(7)], \
+        "one effort plot per axis, with the plant's applied effort"
+    assert batch.series["plots/misses"][1] == [(0.0,) * 6 + (10.0,)], "missed periods of all seven axes"

@@ -9,6 +9,7 @@ from dashboard_samples import reach, state  # (tests/dashboard is on sys.path)
 from marble.messages import types as T
 from marble.messages.boundary import Boundary
 from marble.messages.codec import encode
+from marble.robot.arm import arm_model
 from marble.runtime.bus import Sample
 from marble.services.dashboard import recorder
 from marble.services.dashboard.logic import DashboardLogic, subscriptions
@@ -58,4 +59,43 @@ def test_several_series_per_entity_keep_one_row_per_report(recorded):
 
 def test_blueprint_and_styles_are_static(recorded):
     paths = set(recorder.entity_paths(recorded))
-    assert {"/plots/effort/axis0", "/world/invaders", "/world/arm/links_and_joints"} <= paths, "styles up front"
+    assert {"/plots/effort/axis0", "/world/invaders", f"/{recorder.E['arm']}"} <= paths, "styles up front"
+
+
+@pytest.mark.parametrize("model", ["rrp", "panda"])
+def test_the_recording_draws_each_link_as_its_avoidance_capsule(tmp_path, model):
+    """Read back as the viewer gets it: per frame each capsule's start, rotation and length (float32), the radii
+    once (static). Its far end is where the link ends (ArmModel.link_segments)."""
+    kin = arm_model(model)
+    rrd = tmp_path / f"{model}.rrd"
+    rec = recorder.open_recording(rrd, None, None)
+    r = recorder.Recorder(rec, DashboardLogic(Boundary("test"), model=model))
+    on_state = r.callbacks([("state", "marble/a/observe")])["marble/a/observe"]
+    rng = np.random.default_rng(3)
+    qs = [tuple(float(v) for v in rng.uniform(kin.q_min, kin.q_max)) for _ in range(5)]
+    zero = (0.0,) * kin.n
+    for k, q in enumerate(qs):  # 20 periods apart at 1 kHz: one 3D frame each
+        x = kin.fk(q)
+        on_state(Sample("marble/a/observe", encode(T.PlantState(
+            seq=20 * k, t_s=0.02 * k, stamp_s=0.0, q=q, qd=zero, x=(float(x[0]), float(x[1]), float(x[2])),
+            v=(0.0, 0.0, 0.0), tau=zero))))
+    r.step(now_s=0.0)
+    r.flush()
+    rec.disconnect()
+    t, starts = recorder.read_rows(rrd, recorder.E["arm"], "Capsules3D:translations")
+    _, rotations = recorder.read_rows(rrd, recorder.E["arm"], "Capsules3D:quaternions")
+    _, lengths = recorder.read_rows(rrd, recorder.E["arm"], "Capsules3D:lengths")
+    assert t == pytest.approx([0.02 * k for k in range(len(qs))]), "one frame per state"
+    radii = recorder.read_static(rrd, recorder.E["arm"], "Capsules3D:radii")
+    np.testing.assert_allclose(radii, kin.link_radii(), atol=1e-7, err_msg="the radii the whole-arm avoidance uses")
+    (marker,) = recorder.read_static(rrd, recorder.E["end_point"], "Points3D:radii")
+    assert marker > radii[-1], "the end-point's marker must show outside the last link's capsule"
+    for q, a, quat, length in zip(qs, starts, rotations, lengths, strict=True):
+        segments = kin.link_segments(q)
+        a, quat, length = np.asarray(a), np.asarray(quat), np.asarray(length)
+        u, w = quat[:, :3], quat[:, 3:]
+        z = np.array([0.0, 0.0, 1.0])
+        axis = z + 2.0 * w * np.cross(u, z) + 2.0 * np.cross(u, np.cross(u, z))  # e_z turned by each quaternion
+        np.testing.assert_allclose(a, segments[:, 0], atol=1e-6, err_msg=f"{model}: capsules start where links do")
+        np.testing.assert_allclose(a + length[:, None] * axis, segments[:, 1], atol=1e-5,
+                                   err_msg=f"{model}: and end where they end")

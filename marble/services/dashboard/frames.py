@@ -1,4 +1,4 @@
-"""What the dashboard draws, as plain numpy: arm geometry, the potential slice, circles, walls, decimation.
+"""What the dashboard draws, as plain numpy: the links' capsules, the potential slice, circles, walls, decimation.
 
 No rerun and no bus here (``recorder.py`` turns these arrays into Rerun archetypes), so the geometry is
 testable on its own.
@@ -24,6 +24,35 @@ Arr = NDArray[np.float64]
 GRID_N = 64
 S_RANGE_M = (-0.7, 0.7)  # horizontal extent of the slice, along u
 Z_RANGE_M = (0.1, 1.3)  # vertical extent of the slice, world z
+
+
+@dataclass(frozen=True, slots=True)
+class Capsules:
+    """The links as Rerun draws a capsule: from ``starts`` along the local +z axis turned by ``rotations``
+    (quaternions, x y z w), ``lengths`` long; the radii are the model's (static, :meth:`ArmModel.link_radii`)."""
+
+    starts: Arr  # (l, 3) m, world
+    rotations: Arr  # (l, 4) x y z w
+    lengths: Arr  # (l,) m
+
+
+def capsules(segments: Arr) -> Capsules:
+    """The capsules of the links' segments (l, 2, 3) (``ArmModel.link_segments``, what the whole-arm avoidance
+    uses). The shortest rotation taking ``e_z`` onto the unit direction ``d`` is the quaternion
+    ``(e_z x d, 1 + e_z . d) = (-d_y, d_x, 0, 1 + d_z)`` normalised; for ``d = -e_z`` (norm 0) it is a half
+    turn about x, ``(1, 0, 0, 0)``. A link of length 0 keeps the identity (drawn as a ball). Plain floats: a
+    handful of 3-vectors, where numpy's per-call overhead would cost five times as much."""
+    starts, rotations, lengths = [], [], []
+    for (ax, ay, az), (bx, by, bz) in np.asarray(segments, dtype=float).reshape(-1, 2, 3).tolist():
+        ux, uy, uz = bx - ax, by - ay, bz - az
+        length = math.sqrt(ux * ux + uy * uy + uz * uz)
+        dx, dy, dz = (ux / length, uy / length, uz / length) if length > 0.0 else (0.0, 0.0, 0.0)
+        norm = math.sqrt(dx * dx + dy * dy + (1.0 + dz) * (1.0 + dz))
+        rotations.append((-dy / norm, dx / norm, 0.0, (1.0 + dz) / norm) if norm > 1e-9 else (1.0, 0.0, 0.0, 0.0))
+        starts.append((ax, ay, az))
+        lengths.append(length)
+    return Capsules(starts=np.array(starts, dtype=float).reshape(-1, 3),
+                    rotations=np.array(rotations, dtype=float).reshape(-1, 4), lengths=np.array(lengths, dtype=float))
 
 
 @dataclass(frozen=True, slots=True)

@@ -50,8 +50,9 @@ def subscriptions(robot: str, efforts: bool = True) -> list[tuple[str, str]]:
 class ArmFrame:
     t_s: float
     q: list[float]
-    joints: Arr  # (k, 3) the base, the joints along the chain, the end-point last
+    joints: Arr  # (k, 3) the base, the joints along the chain, the end-point last (ArmModel.points)
     trail: Arr | None  # (N, 3), in every TRAIL_EVERY-th frame
+    links: frames.Capsules  # one per link, as the whole-arm avoidance sees them (radii: DashboardLogic.link_radii_m)
 
 
 @dataclass
@@ -122,6 +123,7 @@ class DashboardLogic:
         self.plant_wall = plant_wall
         self._effort_seen = False  # efforts subscribed at the full rate (--efforts) replace those from states
         self.m_min = self.kin.min_end_point_mass()
+        self.link_radii_m = np.asarray(self.kin.link_radii(), dtype=float)  # the capsules' radii, as the axes use
         self._dec = {n: Decoder(t) for n, t in (("state", T.PlantState), ("effort", T.AxisEffort),
                                                  ("command", T.ImpedanceCommand), ("invaders", T.Invaders),
                                                  ("deadline", T.DeadlineReport), ("health", T.Health),
@@ -200,8 +202,8 @@ class DashboardLogic:
                 ii += 1
             self._on_state(st, scene, batch)
             if not self._effort_seen:  # the efforts the plant applied, from the ~100 Hz observed states
-                for i in range(3):
-                    batch.add(f"plots/effort/axis{i}", st.t_s, st.tau[i])
+                for i, tau in enumerate(st.tau):
+                    batch.add(f"plots/effort/axis{i}", st.t_s, tau)
         for _, at, cmd in commands[ci:]:
             self._on_command(at, cmd, scene, batch)
         for inv in invaders[ii:]:
@@ -212,7 +214,7 @@ class DashboardLogic:
         for dl in self._decode("deadline", drained.get("deadline", [])):
             lat = dl.latency_us
             batch.add("plots/latency", dl.t_s, (lat.p50, lat.p99, lat.max))
-            batch.add("plots/misses", dl.t_s, tuple(float(dl.cycles - dl.on_time[i]) for i in range(3)))
+            batch.add("plots/misses", dl.t_s, tuple(float(dl.cycles - on_time) for on_time in dl.on_time))
         for h in split("health", lambda m: m.stamp_s > last_stamp):
             self._on_health(h, sim_time(h.stamp_s), scene)
         for err in split("error", lambda m: m.stamp_s > last_stamp):
@@ -240,11 +242,14 @@ class DashboardLogic:
         self._seq_ref, self._t_ref = st.seq, st.t_s
         batch.add("plots/speed/end_point", st.t_s, math.sqrt(st.v[0] ** 2 + st.v[1] ** 2 + st.v[2] ** 2))
         if self.arm_due.due(st.t_s):
-            joints = self.kin.points(st.q)
+            segments = self.kin.link_segments(st.q)
+            # The links are contiguous and skip only coincident points: their ends are ArmModel.points (tested),
+            # at a third of its cost on a chain (one pinocchio pass, not two).
+            joints = np.vstack((segments[:, 0], segments[-1:, 1])) if len(segments) else self.kin.points(st.q)
             self.trail.append(joints[-1])
             self._frames += 1
             trail = np.array(self.trail) if self._frames % TRAIL_EVERY == 1 else None
-            scene.arm_frames.append(ArmFrame(st.t_s, list(st.q), joints, trail))
+            scene.arm_frames.append(ArmFrame(st.t_s, list(st.q), joints, trail, frames.capsules(segments)))
         if self.command is not None and self.field_due.due(st.t_s):
             scene.field_frames.append(self._field_frame())
 

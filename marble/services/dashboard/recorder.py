@@ -40,22 +40,32 @@ BUFFER_OTHER = 2_000
 STEP_MAX = {"state": 100, "effort": 3_000}  # per drain: ~1 s of simulated time
 
 E = {  # entity paths, in one place (the tests and `marble figure fig5` read them back)
-    "arm": "world/arm/links_and_joints", "end_point": "world/arm/end_point",
+    "arm": "world/arm/links", "end_point": "world/arm/end_point",
     "trail": "world/trail", "virtual": "world/command/virtual_position", "target": "world/command/target",
     "avoidance": "world/command/avoidance", "walls": "world/walls", "invaders": "world/invaders",
     "field": "field/potential", "field_ee": "field/end_point", "field_target": "field/target",
     "field_avoid": "field/avoidance", "field_inv": "field/invaders", "mode": "log/mode", "errors": "log/errors",
 }
 RED, GREEN, BLUE, AMBER, GREY = (220, 60, 60), (60, 170, 90), (70, 110, 220), (240, 170, 40), (40, 40, 40)
-SERIES: dict[str, tuple[list[str], list[tuple[int, int, int]]]] = {  # entity -> (legend per instance, colours)
-    "plots/effort/axis0": (["tau0 azimuth (N m)"], [RED]),
-    "plots/effort/axis1": (["tau1 elevation (N m)"], [GREEN]),
-    "plots/effort/axis2": (["tau2 slide (N)"], [BLUE]),
+LINK_COLOURS = ((150, 150, 160), (200, 200, 210))  # alternating along the chain, so each link stands out
+END_POINT_OVER_LINK_M = 0.015  # the end-point's marker is this much wider than the last link's capsule
+Series = dict[str, tuple[list[str], list[tuple[int, int, int]]]]  # entity -> (legend per instance, colours)
+SERIES: Series = {
     "plots/speed/end_point": (["|v| end-point (m/s)"], [GREY]),
     "plots/speed/energy_bound": (["energy bound of the command in force (m/s)"], [RED]),
     "plots/latency": (["p50 (us)", "p99 (us)", "max (us)"], [BLUE, AMBER, RED]),
-    "plots/misses": (["axis0 missed periods", "axis1 missed periods", "axis2 missed periods"], [RED, GREEN, BLUE]),
 }
+AXIS_COLOURS = (RED, GREEN, BLUE, AMBER, (150, 80, 200), (40, 170, 190), (120, 120, 120))
+RRP_AXES = ("tau0 azimuth (N m)", "tau1 elevation (N m)", "tau2 slide (N)")
+
+
+def axis_series(model: str, n: int) -> Series:
+    """The per-axis plots of an arm of ``n`` axes: one effort entity per axis, one missed-periods line each."""
+    colours = [AXIS_COLOURS[i % len(AXIS_COLOURS)] for i in range(n)]
+    names = list(RRP_AXES) if model == "rrp" and n == len(RRP_AXES) else [f"tau{i}" for i in range(n)]
+    out: Series = {f"plots/effort/axis{i}": ([names[i]], [colours[i]]) for i in range(n)}
+    out["plots/misses"] = ([f"axis{i} missed periods" for i in range(n)], colours)
+    return out
 
 
 def disable_analytics() -> None:
@@ -138,9 +148,6 @@ def _log_static(rec: rr.RecordingStream) -> None:
     log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     for path, (names, colours) in SERIES.items():
         log(path, rr.SeriesLines(names=names, colors=colours, widths=1.5), static=True)
-    log(E["arm"], rr.LineStrips3D.from_fields(radii=[0.025, 0.015], colors=[(150, 150, 160), (200, 200, 210)]),
-        rr.Points3D.from_fields(radii=0.035, colors=(90, 90, 100)), static=True)
-    log(E["end_point"], rr.Points3D.from_fields(radii=0.022, colors=AMBER), static=True)
     log(E["trail"], rr.LineStrips3D.from_fields(radii=0.004, colors=AMBER), static=True)
     log(E["invaders"], rr.Ellipsoids3D.from_fields(colors=RED, fill_mode="Solid"), static=True)
     log(E["virtual"], rr.Points3D.from_fields(radii=0.015, colors=(80, 200, 255), labels="x0"), static=True)
@@ -164,6 +171,16 @@ class Recorder:
         self._last: dict[str, tuple[bytes, ...]] = {}
         self._pending = Batch()
         self._flushed_s = -math.inf
+        # what depends on the model, once: the axes' legends, the links' radii (the model's, what the whole-arm
+        # avoidance assumes) and styles; per frame only the capsules' poses and lengths go over the wire
+        for path, (names, colours) in axis_series(logic.kin.name, logic.kin.n).items():
+            rec.log(path, rr.SeriesLines(names=names, colors=colours, widths=1.5), static=True)
+        radii = logic.link_radii_m
+        colours = [LINK_COLOURS[i % 2] for i in range(len(radii))]
+        rec.log(E["arm"], rr.Capsules3D.from_fields(radii=radii, colors=colours, fill_mode="Solid"), static=True)
+        # the end-point sits on the last capsule's axis: a marker wider than that link, or the link hides it
+        end_point_radius = (float(radii[-1]) if len(radii) else 0.0) + END_POINT_OVER_LINK_M
+        rec.log(E["end_point"], rr.Points3D.from_fields(radii=end_point_radius, colors=AMBER), static=True)
 
     def callbacks(self, keys: Iterable[tuple[str, str]]) -> dict[str, Callable[[Sample], None]]:
         """``{key_expr: callback}``: each callback is ``deque.append`` (atomic, no lock, no decoding)."""
@@ -220,9 +237,10 @@ class Recorder:
         log = self.rec.log
         for f in s.arm_frames:
             self._at(f.t_s)
-            # One entity for the links (column, boom), the joints and q: one call, not three (cost is per call).
-            links = [f.joints[i:i + 2] for i in range(len(f.joints) - 1)]  # one strip per link, base to end-point
-            log(E["arm"], rr.LineStrips3D(links), rr.Points3D(f.joints), rr.AnyValues(q=f.q))
+            # One entity for the links' capsules and q: one call, not two (the cost is per call).
+            caps = f.links
+            log(E["arm"], rr.Capsules3D.from_fields(translations=caps.starts, quaternions=caps.rotations,
+                                                    lengths=caps.lengths), rr.AnyValues(q=f.q))
             log(E["end_point"], rr.Points3D(f.joints[-1:]))
             if f.trail is not None:
                 log(E["trail"], rr.LineStrips3D([f.trail]))
@@ -283,6 +301,18 @@ def read_rows(path: Path | str, entity: str, component: str) -> tuple[np.ndarray
         values += rb.column(component).to_pylist()
     order = np.argsort(np.asarray(times), kind="stable")
     return np.asarray(times)[order], [values[i] for i in order]
+
+
+def read_static(path: Path | str, entity: str, component: str) -> Any:
+    """The static value of one component of one entity (a style, the links' radii), ``None`` if there is none."""
+    from rerun.chunk import RrdReader
+
+    value = None
+    for ch in RrdReader(str(path)).stream().filter(content=f"/{entity.strip('/')}", components=component).to_chunks():
+        rb = ch.to_record_batch()
+        if ch.is_static and component in rb.schema.names:
+            value = rb.column(component).to_pylist()[-1]
+    return value
 
 
 def entity_paths(path: Path | str) -> list[str]:

@@ -68,7 +68,7 @@ def scene_rows(path: Path | str) -> SceneRows:
         nonlocal last_targets
         for f in scene.arm_frames:
             ee_t.append(f.t_s)
-            ee_x.append(np.asarray(f.joints[2], dtype=float))
+            ee_x.append(np.asarray(f.joints[-1], dtype=float))  # the end-point: the last point of any chain
         for inv in scene.invader_frames:
             inv_t.append(inv.t_s)
             rows.centres.append(np.asarray(inv.centres, dtype=float).reshape(-1, 3))

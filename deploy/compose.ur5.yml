@@ -1,0 +1,78 @@
+# The 6-axis UR5 under compose: the base file's services told the model, and the axis workers it has beyond
+# the base's three (axis0..axis2).
+#
+#   docker-compose -f docker-compose.yml -f deploy/compose.ur5.yml up
+#   docker-compose -f docker-compose.yml -f deploy/compose.ur5.yml down
+#
+# Every setting of docker-compose.yml holds (MARBLE_RATE, MARBLE_SCENARIO, ...). The axes added here are the base
+# file's axis0 with another index (an override file cannot use the base file's anchors, hence the copy below;
+# tests/test_compose_models.py checks that they agree). Six axis processes need more than two cores to keep
+# real time (docs/deploy.md, "Another arm"; short of them the supervisor stops the arm safely).
+# Real-time scheduling: deploy/compose.realtime.yml covers the plant and axis0..axis2 only.
+
+x-axis: &axis
+  image: ${MARBLE_IMAGE:-marble:latest}
+  build:
+    context: .
+    dockerfile: deploy/Dockerfile
+    network: host
+  network_mode: host
+  init: true
+  restart: unless-stopped
+  stop_grace_period: 5s
+  logging:
+    driver: json-file
+    options: {max-size: 10m, max-file: "3"}
+  depends_on: [router]
+
+x-axis-env: &axis-env
+  MARBLE_ROBOT: ${MARBLE_ROBOT:-arm1}
+  MARBLE_CONNECT: tcp/${MARBLE_ROUTER_HOST:-127.0.0.1}:${MARBLE_ROUTER_PORT:-7447}
+  MARBLE_LISTEN: ${MARBLE_LISTEN:-tcp/127.0.0.1:0}
+  MARBLE_LOWLATENCY: ${MARBLE_LOWLATENCY:-false}
+  MARBLE_RT_PRIORITY: ${MARBLE_RT_PRIORITY:-0}
+  MARBLE_MODEL: ur5
+
+x-health: &health
+  interval: ${MARBLE_HEALTH_INTERVAL:-10s}
+  timeout: 20s
+  retries: 3
+  start_period: 40s
+
+x-model: &model
+  environment: {MARBLE_MODEL: ur5}
+
+services:
+  router: *model
+  plant: *model
+  axis0: *model
+  axis1: *model
+  axis2: *model
+  perception: *model
+  supervisor: *model
+  dashboard: *model
+  ros2-bridge: *model
+
+  axis3:
+    <<: *axis
+    command: ["python", "-m", "marble.services.axis", "--axis", "3"]
+    environment: *axis-env
+    healthcheck:
+      <<: *health
+      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "axis3"]
+
+  axis4:
+    <<: *axis
+    command: ["python", "-m", "marble.services.axis", "--axis", "4"]
+    environment: *axis-env
+    healthcheck:
+      <<: *health
+      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "axis4"]
+
+  axis5:
+    <<: *axis
+    command: ["python", "-m", "marble.services.axis", "--axis", "5"]
+    environment: *axis-env
+    healthcheck:
+      <<: *health
+      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "axis5"]
