@@ -29,11 +29,13 @@ def eventually(condition: Callable[[], bool], timeout_s: float, step_s: float = 
 
 def arm_state(seq: int, q: tuple[float, float, float] = (0.0, 0.3, 0.6),
               qd: tuple[float, float, float] = (0.0, 0.0, 0.0), t_s: float | None = None,
-              f_contact: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> T.PlantState:
-    """A consistent plant state (end-point from the joints), at ``seq`` ms unless ``t_s`` is given."""
+              f_contact: tuple[float, float, float] = (0.0, 0.0, 0.0), stamp_s: float | None = None) -> T.PlantState:
+    """A consistent plant state (end-point from the joints), at ``seq`` ms unless ``t_s`` is given, stamped now
+    unless ``stamp_s`` is given (the supervisor commands from no state that comes late)."""
     x = tuple(arm.forward_kinematics(np.asarray(q)).tolist())
     v = tuple(arm.end_point_velocity(np.asarray(q), np.asarray(qd)).tolist())
-    return T.PlantState(seq=seq, t_s=seq * 1e-3 if t_s is None else t_s, stamp_s=0.0, q=q, qd=qd, x=x, v=v,
+    return T.PlantState(seq=seq, t_s=seq * 1e-3 if t_s is None else t_s,
+                        stamp_s=time.time() if stamp_s is None else stamp_s, q=q, qd=qd, x=x, v=v,
                         f_contact=f_contact)  # type: ignore[arg-type]
 
 

@@ -48,12 +48,6 @@ def assert_safe(report: dict[str, Any], bound: bool = True) -> None:
             f"the arm stayed within the energy bound of every command: {report['speed_bound_violation_first']}"
 
 
-def sent_at(ev: list[dict[str, Any]], t_s: float) -> float:
-    """When (CLOCK_MONOTONIC) the plant published its state of simulated time ``t_s``."""
-    states = [e for e in ev if e["k"] == "st"]
-    return min(states, key=lambda e: abs(e["m"]["t_s"] - t_s))["sent"]
-
-
 @pytest.mark.timeout(110)
 @pytest.mark.parametrize("topology", ["mesh", "star"])
 def test_the_loop_runs_across_three_hosts_on_the_path_its_topology_gives(tmp_path, topology):
@@ -122,6 +116,7 @@ def test_a_partition_of_the_axes_host_brakes_them_stops_safely_and_resumes_after
         t_heal = time.monotonic()
         c.net.heal("b")
         time.sleep(10.0)
+        t_read = time.monotonic()  # the record holds what came by then (an acknowledgement takes a few ms)
         ev = c.events()
         report = c.down()
     p = multihost.partition_figures(ev, t_cut, t_heal)
@@ -137,16 +132,6 @@ def test_a_partition_of_the_axes_host_brakes_them_stops_safely_and_resumes_after
     lost = multihost.lost_commands(ev, 0.0, t_cut)
     assert not any(lost.values()), f"before the cut every command was acknowledged or reported: {lost}"
     after = t_heal + (p.resumed_after_s or 0.0) + 0.5
-    lost = multihost.lost_commands(ev, after, time.monotonic())
+    lost = multihost.lost_commands(ev, after, t_read)
     assert not any(lost.values()), f"and after the loop resumed: {lost}"
-    assert_safe(report, bound=False)
-    violations = report["speed_bound_violation_first"]
-    early = [v for v in violations if sent_at(ev, v["t_s"]) < t_heal]
-    assert not early, f"the arm stayed within its energy bound before and while cut off: {early}"
-    if report["speed_bound_violations"]:
-        # Known (issue 18): the commands the supervisor sent while b was cut off wait in TCP and reach the axes all
-        # at once on healing. The axes now drop those past their time to live (no stale plan is replayed), but
-        # right after healing the arm still moves faster (0.03-0.05 m/s) than the bound of the first fresh commands,
-        # computed from the braked arm at rest: something in the handover from the plant's brake back to the axes
-        # gives it that speed (not found yet).
-        pytest.xfail(f"energy bound beaten just after healing: {violations}")
+    assert_safe(report)

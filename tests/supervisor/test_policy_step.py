@@ -14,7 +14,7 @@ from marble.core import arm
 from marble.messages import types as T
 from marble.messages.validate import Envelope
 from marble.services.supervisor import SupervisorConfig
-from marble.services.supervisor.step import StepInputs, StepOutput, SupervisorState, step
+from marble.services.supervisor.step import STALE_STATE_S, StepInputs, StepOutput, SupervisorState, step
 from marble.services.supervisor.supervisor import step_params
 
 Q = (0.0, 0.3, 0.6)
@@ -47,10 +47,13 @@ class Run:
         self.wall_s = WALL_S  # steady and epoch wall clocks move together here
 
     def at(self, t_s: float, q: T.Vec3 = Q, qd: T.Vec3 = (0.0, 0.0, 0.0),
-           f_contact: T.Vec3 = (0.0, 0.0, 0.0), wall_s: float | None = None) -> StepOutput:
+           f_contact: T.Vec3 = (0.0, 0.0, 0.0), wall_s: float | None = None,
+           late_s: float = 0.0) -> StepOutput:
+        """The state of simulated time ``t_s``, observed ``late_s`` after the plant stamped it."""
         if wall_s is not None:
             self.wall_s = wall_s
-        st = arm_state(round(t_s * 1000), q=q, qd=qd, t_s=t_s, f_contact=f_contact)  # type: ignore[arg-type]
+        st = arm_state(round(t_s * 1000), q=q, qd=qd, t_s=t_s, f_contact=f_contact,  # type: ignore[arg-type]
+                       stamp_s=self.wall_s - late_s)
         inputs = StepInputs(st, self.invaders, self.deadline, self.task, self.wall_s, self.wall_s)
         self.state, out = step(self.state, inputs, self.p)
         return out
@@ -114,6 +117,30 @@ def test_no_command_goes_out_before_the_command_period_of_simulated_time_has_pas
     assert gaps_ms.min() > PERIOD_S * 1000 - 1e-6, f"never two commands within 20 ms: {gaps_ms.min():.3f} ms"
     assert gaps_ms.max() < PERIOD_S * 1000 + 10 + 1e-6, \
         f"each at the first state 20 ms or more after the last (states 10 ms apart): {gaps_ms.max():.3f} ms"
+
+
+def test_states_a_link_held_and_delivered_late_in_a_burst_are_not_commanded_from():
+    """The axes' host cut off for 2 s, then healed: the supervisor's link delivered 1.3 s of the plant's states
+    within 0.1 s. Each 20 ms of their simulated time was commanded, from the braked arm at rest of up to 1.3 s ago,
+    while the first of those commands had already set the arm moving: the bounds (~1e-6 m/s, the energy of the arm
+    at rest) were beaten by 0.02-0.04 m/s. A command is planned from a current state only."""
+    run = Run()
+    assert run.at(0.0).command is not None, "a current state is commanded"
+    outs = [run.at(0.02 * k, late_s=1.3 - 0.1 * k, wall_s=WALL_S + 1.3 + 0.001 * k) for k in range(1, 12)]
+    assert all(o.command is None for o in outs), \
+        f"no command from a state observed 0.2-1.2 s after its stamp: {[o.command.seq for o in outs if o.command]}"
+    said = [e for o in outs for e in o.events]
+    assert len(said) == 1 and "after their stamp" in said[0], f"said once, with why: {said}"
+    assert run.state.stale_states == 11, f"every due step counted: {run.state.stale_states}"
+    qd = (0.1, 0.0, 0.0)  # the arm moves now (turning at 0.1 rad/s, ~0.06 m/s at the end-point)
+    current = run.at(0.24, qd=qd, late_s=0.003)
+    speed = float(np.linalg.norm(arm.end_point_velocity(np.asarray(Q), np.asarray(qd))))
+    assert current.command is not None and current.command.seq == 2, "the first current state is commanded at once"
+    assert current.bound_mps >= speed, \
+        f"its bound is from the arm as it is now: {current.bound_mps:.4f} m/s >= {speed:.4f} m/s"
+    assert not run.state.stale, "current again"
+    late = run.at(0.26, late_s=0.099)
+    assert late.command is not None, f"a state 0.1 s old or younger is current ({STALE_STATE_S} s)"
 
 
 def test_a_restarted_plant_is_commanded_at_once_and_its_target_timeout_counts_from_the_restart():
@@ -222,7 +249,7 @@ def test_reaching_the_last_target_with_until_done_says_the_run_is_done():
 
 def test_the_step_returns_a_new_state_and_leaves_the_one_it_was_given_alone():
     before = SupervisorState()
-    st = arm_state(0, f_contact=(0.0, 0.0, 500.0))
+    st = arm_state(0, f_contact=(0.0, 0.0, 500.0), stamp_s=WALL_S)
     after, out = step(before, StepInputs(st, None, None, None, WALL_S, WALL_S), params())
     assert out.command is not None and after.seq == 1 and after.safe_mode
     assert before == SupervisorState(), f"the given state is unchanged: {before}"

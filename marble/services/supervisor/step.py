@@ -9,7 +9,8 @@ publishes and prints.
 
 A command is due when ``command_period_s`` of simulated time has passed since the last one (the plant's clock,
 so a lockstep run re-commands at the same simulated instants as a real-time one); a plant whose clock went back
-was restarted, and is commanded at once. At each command, in this order:
+was restarted, and is commanded at once. A state that comes more than ``stale_state_s`` after its stamp is not
+commanded from (:data:`STALE_STATE_S` says why). At each command, in this order:
 
 * **deadlines**: ``safe_stop_brakes`` braked periods of one axis between two deadline reports (or 40 % of the
   periods between them, when that is fewer: a report every 0.1 s holds 12 periods at 125 Hz) stop safely; the
@@ -36,6 +37,15 @@ from marble.messages import types as T
 from marble.messages.validate import Envelope, Rejected, check_impedance, check_speed_bound
 from marble.services.supervisor import policy
 
+# A command's a-priori bound is the energy of the state it is planned from: it holds if the command takes effect from
+# that state. A link that held the plant's states delivers them late, in a burst (the axes' host cut off for 2 s,
+# then healed: 1.3 s of states within 0.1 s), and every 20 ms of their simulated time was commanded: 14 commands in
+# 80 ms, planned from states 1.3 to 0.2 s old, their bounds those of the braked arm at rest then, while the first of
+# them (a hill at the end-point) had already set the arm moving at 0.02-0.04 m/s: 2-4 states over bounds of ~1e-6
+# m/s, in half the runs. Observed states otherwise come 3 ms after their stamp (p99 8 ms; 0.05 s at the warm-up,
+# whose state 0 is re-sent every 50 ms). Hosts' clocks must agree to well within this.
+STALE_STATE_S = 0.1
+
 
 @dataclass(frozen=True, slots=True)
 class StepParams:
@@ -53,6 +63,7 @@ class StepParams:
     envelope: Envelope
     envelope_speed_margin: float  # own commands are refused above this fraction of the speed limit
     floor_miss: float | None = None  # the least miss rate this machine allows at the rate (marble doctor), if measured
+    stale_state_s: float = STALE_STATE_S  # a state observed this long after its stamp is not commanded from
     speed_envelope: Envelope = field(init=False)  # the envelope with that stricter speed limit
 
     def __post_init__(self) -> None:
@@ -95,6 +106,8 @@ class SupervisorState:
     mode: str = "starting"
     choice: dict[str, float] = field(default_factory=dict)  # the hold task's impedance per eigen-axis (health)
     judged_start: bool = False  # the loop's first seconds were compared with what the machine allows
+    stale_states: int = 0  # due steps skipped: their state came too late (a link held it)
+    stale: bool = False  # the last state was one of them (said once per run of them)
 
 
 @dataclass(frozen=True, slots=True)
@@ -124,7 +137,13 @@ def step(state: SupervisorState, inputs: StepInputs, p: StepParams) -> tuple[Sup
     restarted = st.t_s < state.last_cmd_t  # a restarted plant: its clock starts again
     if not restarted and st.t_s - state.last_cmd_t < p.command_period_s - TIME_EPS_S:
         return state, NOTHING
-    s = dataclasses.replace(state, last_cmd_t=st.t_s)
+    late_s = inputs.now_s - st.stamp_s
+    if late_s > p.stale_state_s:  # the command in force expires (ttl_s) and the axes hold until a current state
+        said = () if state.stale else (
+            f"states come {late_s:.2f} s after their stamp (a link held them, or the plant's host's clock is "
+            f"{late_s:.2f} s behind this one's): no command from a state older than {p.stale_state_s:g} s",)
+        return dataclasses.replace(state, stale=True, stale_states=state.stale_states + 1), StepOutput(events=said)
+    s = dataclasses.replace(state, last_cmd_t=st.t_s, stale=False)
     if restarted:
         s.target_started_t = st.t_s
     events: list[str] = []
