@@ -30,7 +30,9 @@
 #   MARBLE_DASHBOARD_WEB_PORT=9090 the dashboard's web viewer (its ready line in the log prints the full address)
 #   MARBLE_DASHBOARD_GRPC_PORT=9876 the dashboard's Rerun data port
 #   MARBLE_DASHBOARD_BIND=127.0.0.1 the data port's address (0.0.0.0 to watch from another machine)
-#   MARBLE_HEALTH_INTERVAL=10s     how often each container's healthcheck runs
+#   MARBLE_HEALTH_INTERVAL=10s     how often each container's healthcheck runs: each costs ~45 ms of the machine's
+#                                  CPU (docker exec itself); a service hung for 5 s is ended by the second after that
+#   MARBLE_LEASE_MS=300            zenoh link lease: a hung process is declared gone after about this long
 #   MARBLE_IMAGE=marble:latest     the image every service runs
 # Running across several hosts: README.md, "Running across several hosts"; zenoh configs in deploy/zenoh/.
 
@@ -55,19 +57,25 @@ x-bus-env: &bus-env
   MARBLE_CONNECT: tcp/${MARBLE_ROUTER_HOST:-127.0.0.1}:${MARBLE_ROUTER_PORT:-7447}
   MARBLE_LISTEN: ${MARBLE_LISTEN:-tcp/127.0.0.1:0}
   MARBLE_LOWLATENCY: ${MARBLE_LOWLATENCY:-false}
+  MARBLE_LEASE_MS: ${MARBLE_LEASE_MS:-300}
+  MARBLE_HEALTH_FILE: /tmp/marble-health
 
 x-rt-env: &rt-env
   <<: *bus-env
   MARBLE_RT_PRIORITY: ${MARBLE_RT_PRIORITY:-0}
 
-# Healthy = the service's liveliness token is declared and it published a health message in the last
-# 3 s, as seen over the bus (deploy/healthcheck.py). Each check costs ~0.2 s of CPU (a zenoh client session):
-# with 8 services every 10 s, ~0.16 of a core, niced below the loop; MARBLE_HEALTH_INTERVAL=30s on a small machine.
+# Healthy = the service says it does its job, in the file it rewrites with every health message (0.5 s):
+# deploy/healthcheck.sh reads a line and a file's age (no Python, no zenoh session: the old check's 0.3 s of CPU
+# braked the loop; what is left is docker exec's own ~45 ms of CPU per check). A verdict never depends on another
+# service: a dead router leaves the others healthy. A process found stale (no refresh for 5 s: hung, SIGSTOP) or stuck
+# by two checks in a row is ended by its check, and `restart: unless-stopped` starts it again: compose itself never
+# restarts an unhealthy container.
 x-health: &health
+  test: ["CMD", "sh", "/opt/marble-deploy/healthcheck.sh"]
   interval: ${MARBLE_HEALTH_INTERVAL:-10s}
-  timeout: 20s  # generous: on a starved machine the check's own start-up (python, zenoh) can take seconds
-  retries: 3
-  start_period: 40s
+  timeout: 5s
+  retries: 2
+  start_period: 60s
 
 services:
   router:
@@ -76,9 +84,7 @@ services:
               "--listen", "tcp/${MARBLE_ROUTER_BIND:-127.0.0.1}:${MARBLE_ROUTER_PORT:-7447}"]
     environment:
       <<: *bus-env
-    healthcheck:
-      <<: *health
-      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "router"]
+    healthcheck: *health
 
   plant:
     <<: *marble
@@ -86,9 +92,7 @@ services:
     environment:
       <<: *rt-env
     depends_on: [router]
-    healthcheck:
-      <<: *health
-      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "plant"]
+    healthcheck: *health
 
   axis0:
     <<: *marble
@@ -96,9 +100,7 @@ services:
     environment:
       <<: *rt-env
     depends_on: [router]
-    healthcheck:
-      <<: *health
-      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "axis0"]
+    healthcheck: *health
 
   axis1:
     <<: *marble
@@ -106,9 +108,7 @@ services:
     environment:
       <<: *rt-env
     depends_on: [router]
-    healthcheck:
-      <<: *health
-      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "axis1"]
+    healthcheck: *health
 
   axis2:
     <<: *marble
@@ -116,9 +116,7 @@ services:
     environment:
       <<: *rt-env
     depends_on: [router]
-    healthcheck:
-      <<: *health
-      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "axis2"]
+    healthcheck: *health
 
   perception:
     <<: *marble
@@ -126,9 +124,7 @@ services:
     environment:
       <<: *bus-env
     depends_on: [router]
-    healthcheck:
-      <<: *health
-      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "perception"]
+    healthcheck: *health
 
   # Compose mode: supervises (targets -> impedance commands, deadline watch, safe stop, liveliness) but never
   # spawns; the containers are the processes and compose restarts a dead one.
@@ -139,9 +135,7 @@ services:
     environment:
       <<: *bus-env
     depends_on: [router]
-    healthcheck:
-      <<: *health
-      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "supervisor"]
+    healthcheck: *health
 
   dashboard:
     <<: *marble
@@ -153,9 +147,7 @@ services:
     environment:
       <<: *bus-env
     depends_on: [router]
-    healthcheck:
-      <<: *health
-      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "dashboard"]
+    healthcheck: *health
 
   # Optional, off by default: `docker-compose --profile ros2 up` adds it. The robot as a ROS 2 node on rmw_zenoh
   # (JointState on /joint_states, PoseStamped on /<robot>/end_point_pose, goals on /<robot>/goal_pose): a ROS 2
@@ -168,6 +160,4 @@ services:
     environment:
       <<: *bus-env
     depends_on: [router]
-    healthcheck:
-      <<: *health
-      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "ros2"]
+    healthcheck: *health

@@ -8,7 +8,11 @@
 # dockerd in a temp dir (../shared/ci); build the stand-in python:3.11-slim; docker-compose build; up -d; wait for
 # every healthcheck; `marble status` over zenoh shows the cycles advancing, every service alive and zero
 # collisions; SIGKILL one axis worker's process and see compose restart its container while the plant's deadline
-# fallback brakes that axis and the loop keeps advancing; down; stop the engine. The engine is ALWAYS stopped
+# fallback brakes that axis and the loop keeps advancing; what the healthchecks cost the loop (braked periods as
+# deployed and with one more check a second in every container, interleaved); SIGSTOP each service's process for
+# 5 s (its healthcheck ends it, the restart policy restarts it; or it resumes at SIGCONT), docker pause an axis,
+# docker kill the plant and the router (manual stops: docker-compose up -d brings them back), each timed and
+# printed as a row of the faults table; down; stop the engine. The engine is ALWAYS stopped
 # and its directory removed (trap EXIT), on failure too. Prints the time of each stage.
 #
 # Environment: MARBLE_ROUTER_PORT (default 17447, so it never meets a router on the usual 7447; the next free
@@ -37,7 +41,7 @@ export MARBLE_LOWLATENCY=${MARBLE_LOWLATENCY:-false}
 # 500 Hz: in containers the loop runs without SCHED_FIFO (the test machines' engine cannot grant it), and on a busy
 # 2-core machine 1 kHz then misses most deadlines; this step checks the deployment, the benchmarks the timing.
 export MARBLE_RATE=${MARBLE_RATE:-500}
-export MARBLE_HEALTH_INTERVAL=${MARBLE_HEALTH_INTERVAL:-10s}
+export MARBLE_HEALTH_INTERVAL=${MARBLE_HEALTH_INTERVAL:-2s}
 export COMPOSE_HTTP_TIMEOUT=${COMPOSE_HTTP_TIMEOUT:-300}
 export COMPOSE_DOCKER_CLI_BUILD=0  # compose builds through the engine API: no legacy-builder banner per service
 unset DOCKER_HOST  # only ever our own engine, set below
@@ -357,6 +361,174 @@ status "$WORK/s4.json"
 check_loop recovered "$WORK/s4.json" "$WORK/s3.json"
 wait_healthy 60 axis1
 stage_done
+
+# --- what the healthchecks cost the loop: braked axis periods with the checks as deployed, and with one more
+# check a second in every container (the deployed interval is MARBLE_HEALTH_INTERVAL, 2 s), interleaved A B A B
+braked() {  # braked OUT.json: braked axis-periods and cycles, now
+  "$PY" -c 'import json,sys; d=json.load(open(sys.argv[1]))["deadline"]; print(sum(d["brake"]), d["cycles"])' "$1"
+}
+cpu_jiffies() { awk '/^cpu /{print $2+$3+$4+$6+$7+$8}' /proc/stat; }
+stage "healthcheck cost A/B: braked periods as run here (a check every $MARBLE_HEALTH_INTERVAL), and with 1 more exec/s in every container"
+HC_ROWS=()
+for round in 1 2; do
+  for variant in deployed extra; do
+    status "$WORK/h0.json"; read -r b0 c0 < <(braked "$WORK/h0.json"); j0=$(cpu_jiffies); n=0
+    t_end=$((SECONDS + 15))
+    while [ $SECONDS -lt $t_end ]; do
+      if [ "$variant" = extra ]; then
+        # what a check costs is docker exec's own work; the check's payload (a read and a stat) is next to nothing
+        for s in "${SERVICES[@]}"; do docker exec "$(cid "$s")" cat /tmp/marble-health >/dev/null 2>&1 & done
+        n=$((n + ${#SERVICES[@]}))
+      fi
+      sleep 1
+    done
+    wait
+    j1=$(cpu_jiffies); status "$WORK/h1.json"; read -r b1 c1 < <(braked "$WORK/h1.json")
+    HC_ROWS+=("$(awk -v v="$variant" -v r="$round" -v db=$((b1 - b0)) -v dc=$((c1 - c0)) -v n="$n" -v dj=$((j1 - j0)) \
+      -v hz="$(getconf CLK_TCK)" 'BEGIN { printf "  round %d %-9s %6d cycles, braked axis-periods %5d (%.2f %% of cycles x axes), %3d extra checks, machine CPU %.2f cores", r, v, dc, db, 100 * db / (3 * (dc > 0 ? dc : 1)), n, dj / hz / 15 }')")
+    echo "docker-check: ${HC_ROWS[-1]}"
+  done
+done
+stage_done
+
+# --- faults as compose users meet them; each prints one row of the faults table (docs/deploy.md) -------------
+FAULT_ROWS=()
+proc_of() {  # the service's own process: the child of its container's init
+  local init; init=$(docker inspect -f '{{.State.Pid}}' "$(cid "$1")")
+  ps -o pid= --ppid "$init" | head -n 1 | tr -d ' '
+}
+restarts_of() { docker inspect -f '{{.RestartCount}}' "$(cid "$1")"; }
+# seconds from T0 (date +%s.%N) to the first supervisor log line after T0 containing TEXT, or "-"
+said_after() {
+  docker logs --timestamps --since "$(( ${1%.*} - 1 ))" "$(cid supervisor)" 2>&1 | "$PY" -c '
+import datetime, sys
+t0, text = float(sys.argv[1]), sys.argv[2]
+for line in sys.stdin:
+    try:
+        t = datetime.datetime.fromisoformat(line.split()[0][:26] + "+00:00").timestamp()
+    except (ValueError, IndexError):
+        continue
+    if t >= t0 and text in line:
+        print(f"{t - t0:.2f}")
+        break
+else:
+    print("-")' "$1" "$2"
+}
+# wait_loop PHASE: the loop advances again with every service alive and zero collisions (within 60 s)
+wait_loop() {
+  local phase=$1 i
+  status "$WORK/f0.json"
+  for i in $(seq 1 20); do
+    sleep 1
+    status "$WORK/f1.json"
+    if check_loop "$phase" "$WORK/f1.json" "$WORK/f0.json" >"$WORK/f.out" 2>&1; then cat "$WORK/f.out"; return 0; fi
+    cp "$WORK/f1.json" "$WORK/f0.json"
+  done
+  cat "$WORK/f.out"; return 1
+}
+# hang SERVICE [SECONDS]: SIGSTOP its process for SECONDS (5), then SIGCONT unless its healthcheck ended it meanwhile
+# (a process not refreshing its health file for 5 s is ended by the second check after that; the restart policy
+# restarts the container)
+hang() {
+  local svc=$1 for_s=${2:-5} pid r0 t0 t_restart="-" t_healthy resumed=0 how
+  wait_healthy 90 "$svc" >/dev/null
+  pid=$(proc_of "$svc"); r0=$(restarts_of "$svc")
+  [ -n "$pid" ] || { echo "docker-check: no process in $svc" >&2; return 1; }
+  t0=$(date +%s.%N)
+  kill -STOP "$pid" || { echo "docker-check: $svc's process $pid is gone (restarted meanwhile?)" >&2; return 1; }
+  while awk -v a="$(elapsed "$t0")" -v b="$for_s" 'BEGIN { exit !(a < b) }'; do
+    if [ "$(restarts_of "$svc")" != "$r0" ]; then t_restart=$(elapsed "$t0"); break; fi
+    sleep 0.2
+  done
+  if [ "$t_restart" = "-" ] && kill -CONT "$pid" 2>/dev/null; then resumed=1; fi
+  if [ "$resumed" = 0 ] && [ "$t_restart" = "-" ]; then
+    for _ in $(seq 1 300); do
+      if [ "$(restarts_of "$svc")" != "$r0" ]; then t_restart=$(elapsed "$t0"); break; fi
+      sleep 0.2
+    done
+  fi
+  wait_healthy 90 "$svc" >/dev/null
+  t_healthy=$(elapsed "$t0")
+  wait_loop "after-hang-$svc"
+  if [ "$resumed" = 1 ]; then how="resumed at SIGCONT (not restarted)"
+  else how="ended by its healthcheck, its container restarted after $t_restart s"; fi
+  FAULT_ROWS+=("$(printf '| SIGSTOP %-10s %2s s | %5s | %s | %5s | %5s |' "$svc" "$for_s" \
+    "$(said_after "$t0" "$svc lost its liveliness")" "$how" "$(said_after "$t0" "$svc is back")" "$t_healthy")")
+  echo "docker-check: ${FAULT_ROWS[-1]}"
+}
+
+stage "hung services: SIGSTOP each process for 5 s (its healthcheck ends it; the restart policy restarts it)"
+for svc in axis2 plant perception supervisor router "${SERVICES[@]:7}"; do hang "$svc"; done
+stage_done
+
+stage "hung for good: axis2 SIGSTOPped with no SIGCONT (its healthcheck ends it; the restart policy restarts it)"
+hang axis2 40
+case "${FAULT_ROWS[-1]}" in
+  *"ended by its healthcheck"*) ;;
+  *) echo "docker-check: axis2 stopped for good was not ended by its healthcheck" >&2; exit 1 ;;
+esac
+stage_done
+
+stage "docker pause axis0 for 5 s, then unpause"
+T0=$(date +%s.%N)
+docker pause "$(cid axis0)" >/dev/null
+sleep 5
+docker unpause "$(cid axis0)" >/dev/null
+wait_healthy 60 axis0 >/dev/null
+wait_loop after-pause
+FAULT_ROWS+=("$(printf '| docker pause axis0 5 s | %5s | resumed at unpause | %5s | %5s |' "$(said_after "$T0" "axis0 lost its liveliness")" \
+  "$(said_after "$T0" "axis0 is back")" "$(elapsed "$T0")")")
+echo "docker-check: ${FAULT_ROWS[-1]}"
+stage_done
+
+# `docker kill` is a manual stop: the engine restarts no such container, whatever its policy (by design: the
+# operator asked for it). The loop stays safe without it, and `docker-compose up -d` brings it back.
+for svc in plant router; do
+  stage "docker kill $svc; docker-compose up -d brings it back"
+  status "$WORK/k0.json"
+  T0=$(date +%s.%N)
+  docker kill "$(cid "$svc")" >/dev/null
+  sleep 3
+  state=$(docker inspect -f '{{.State.Status}} {{.State.ExitCode}}' "$(cid "$svc")")
+  echo "docker-check: 3 s after docker kill, $svc is $state (not restarted: a manual stop)"
+  if [ "$svc" = plant ]; then  # the others, seen through the router: the axes hold, nothing moves
+    status "$WORK/k.json"
+    "$PY" - "$WORK/k.json" <<'PY'
+import json, sys
+now = json.load(open(sys.argv[1]))
+axes = {k: v for k, v in now["services"].items() if k.startswith("axis")}
+print(f"docker-check: meanwhile alive {now['alive']}; axes: "
+      + ", ".join(f"{k} {v.get('status')} ({v.get('detail', '')[:40]})" for k, v in sorted(axes.items())))
+PY
+  fi
+  T1=$(date +%s.%N)
+  docker-compose up -d --no-build "$svc" 2>&1 | grep -v -e 'is up-to-date' -e '^Starting' || true
+  wait_healthy 90 "$svc" >/dev/null
+  wait_loop "after-kill-$svc"
+  if [ "$svc" = router ]; then  # the loop flows peer to peer: the plant kept stepping while no router ran
+    status "$WORK/k1.json"
+    "$PY" - "$WORK/k0.json" "$WORK/k1.json" "$(elapsed "$T0")" <<'PY'
+import json, sys
+a, b = (json.load(open(p))["deadline"] for p in sys.argv[1:3])
+wall = float(sys.argv[3])
+share = (b["cycles"] - a["cycles"]) / (b["rate_hz"] * wall)
+print(f"docker-check: while the router was down the plant stepped {b['cycles'] - a['cycles']} cycles in {wall:.1f} s "
+      f"({100 * share:.0f} % of real time)")
+if b["cycles"] < a["cycles"] or share < 0.3:
+    sys.exit("docker-check: the loop did not keep running without the router")
+PY
+  fi
+  FAULT_ROWS+=("$(printf '| docker kill %-6s | %5s | not restarted (manual stop); docker-compose up -d | %5s | %5s after up -d |' "$svc" \
+    "$(said_after "$T0" "$svc lost its liveliness")" "$(said_after "$T1" "$svc is back")" "$(elapsed "$T1")")")
+  echo "docker-check: ${FAULT_ROWS[-1]}"
+  stage_done
+done
+
+echo
+echo "docker-check healthcheck cost (15 s windows):"
+printf '%s\n' "${HC_ROWS[@]}"
+echo "docker-check faults table (seconds from the fault): | fault | supervisor saw it lost | what brought it back | supervisor saw it back | healthy and looping again |"
+printf '%s\n' "${FAULT_ROWS[@]}"
 
 stage "docker-compose down"
 DOWN_T0=$(date +%s.%N)

@@ -37,7 +37,7 @@ ENV VIRTUAL_ENV=/opt/marble \
 COPY requirements.lock /opt/marble-requirements.lock
 RUN python3 -m venv /opt/marble \
  && /opt/marble/bin/pip install --quiet --require-hashes --no-deps --requirement /opt/marble-requirements.lock
-COPY deploy/healthcheck.py /opt/marble-deploy/healthcheck.py
+COPY deploy/healthcheck.sh /opt/marble-deploy/healthcheck.sh
 COPY deploy/zenoh /opt/marble-deploy/zenoh
 COPY --from=build /wheels /tmp/wheels
 RUN /opt/marble/bin/pip install --quiet --no-deps /tmp/wheels/*.whl && rm -rf /tmp/wheels

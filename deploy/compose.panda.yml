@@ -30,14 +30,17 @@ x-axis-env: &axis-env
   MARBLE_CONNECT: tcp/${MARBLE_ROUTER_HOST:-127.0.0.1}:${MARBLE_ROUTER_PORT:-7447}
   MARBLE_LISTEN: ${MARBLE_LISTEN:-tcp/127.0.0.1:0}
   MARBLE_LOWLATENCY: ${MARBLE_LOWLATENCY:-false}
+  MARBLE_LEASE_MS: ${MARBLE_LEASE_MS:-300}
+  MARBLE_HEALTH_FILE: /tmp/marble-health
   MARBLE_RT_PRIORITY: ${MARBLE_RT_PRIORITY:-0}
   MARBLE_MODEL: panda
 
 x-health: &health
+  test: ["CMD", "sh", "/opt/marble-deploy/healthcheck.sh"]
   interval: ${MARBLE_HEALTH_INTERVAL:-10s}
-  timeout: 20s
-  retries: 3
-  start_period: 40s
+  timeout: 5s
+  retries: 2
+  start_period: 60s
 
 x-model: &model
   environment: {MARBLE_MODEL: panda}
@@ -57,30 +60,22 @@ services:
     <<: *axis
     command: ["python", "-m", "marble.services.axis", "--axis", "3"]
     environment: *axis-env
-    healthcheck:
-      <<: *health
-      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "axis3"]
+    healthcheck: *health
 
   axis4:
     <<: *axis
     command: ["python", "-m", "marble.services.axis", "--axis", "4"]
     environment: *axis-env
-    healthcheck:
-      <<: *health
-      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "axis4"]
+    healthcheck: *health
 
   axis5:
     <<: *axis
     command: ["python", "-m", "marble.services.axis", "--axis", "5"]
     environment: *axis-env
-    healthcheck:
-      <<: *health
-      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "axis5"]
+    healthcheck: *health
 
   axis6:
     <<: *axis
     command: ["python", "-m", "marble.services.axis", "--axis", "6"]
     environment: *axis-env
-    healthcheck:
-      <<: *health
-      test: ["CMD", "nice", "-n", "10", "python", "/opt/marble-deploy/healthcheck.py", "axis6"]
+    healthcheck: *health

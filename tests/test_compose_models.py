@@ -56,7 +56,14 @@ def test_each_model_runs_exactly_its_axes_each_with_its_own_index(model):
     for i in range(n):
         cmd = axes[f"axis{i}"]["command"]
         assert cmd[cmd.index("--axis") + 1] == str(i), f"axis{i} must run --axis {i}, runs {cmd}"
-        assert axes[f"axis{i}"]["healthcheck"]["test"][-1] == f"axis{i}", f"axis{i}'s healthcheck checks another"
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_every_service_is_checked_by_the_file_it_writes_itself(model):
+    """No check opens a zenoh session or starts Python (issue 20): the shell check reads the service's own file."""
+    for name, s in services(model).items():
+        assert s["healthcheck"]["test"] == ["CMD", "sh", "/opt/marble-deploy/healthcheck.sh"], name
+        assert s["environment"].get("MARBLE_HEALTH_FILE") == "/tmp/marble-health", name
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -74,7 +81,6 @@ def test_an_added_axis_is_the_base_files_axis0_with_another_index(model):
         i = name.removeprefix("axis")
         expected = copy.deepcopy(svcs["axis0"])
         expected["command"] = [i if c == "0" else c for c in expected["command"]]
-        expected["healthcheck"]["test"] = [name if c == "axis0" else c for c in expected["healthcheck"]["test"]]
         assert s == expected, f"{model}'s {name} differs from axis0 by more than its index"
 
 

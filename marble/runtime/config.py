@@ -258,8 +258,9 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, fixed_mode: Mode | Non
     group.add_argument(
         "--lease-ms",
         type=int,
-        default=DEFAULT_LEASE_MS,
-        help="link lease in ms: a hung process is declared gone after about this long (default: %(default)s)",
+        default=env.get("MARBLE_LEASE_MS") or DEFAULT_LEASE_MS,  # (a string from the environment: parsed as given)
+        help="link lease in ms: a hung process is declared gone after about this long (default: $MARBLE_LEASE_MS "
+        f"or {DEFAULT_LEASE_MS})",
     )
     sec = parser.add_argument_group("bus security (zenoh; see deploy/zenoh/acl/README.md)")
     sec.add_argument(

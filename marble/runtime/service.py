@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import gc
+import logging
 import os
 import signal
 import sys
@@ -27,7 +28,11 @@ from marble.messages.boundary import Boundary
 from marble.messages.codec import encode
 from marble.runtime.bus import Bus, Subscription
 from marble.runtime.config import BusConfig, add_bus_arguments, bus_config_from_args
+from marble.runtime.heartbeat import HEALTH_FILE_ENV, Heartbeat
 from marble.runtime.logs import add_log_arguments
+
+log = logging.getLogger(__name__)
+BEAT_MIN_S = 0.25  # the health file is rewritten at most this often, unless the verdict changed
 
 StatusFn = Callable[[], tuple[T.Status, str, dict[str, float]]]
 
@@ -39,6 +44,7 @@ class CommonConfig:
     realtime_priority: int = 0  # SCHED_FIFO priority for real-time services (0: do not ask)
     cpus: tuple[int, ...] = ()  # pin the process (and the threads it starts) to these CPUs; () = no pinning
     fast_wake: bool = False  # hold the CPU wake-up latency at 0 us (always when realtime_priority > 0)
+    health_file: str = ""  # write the service's verdict here with every health message (marble.runtime.heartbeat)
 
 
 def add_common_arguments(parser: argparse.ArgumentParser, *, realtime: bool = False) -> None:
@@ -62,6 +68,9 @@ def add_common_arguments(parser: argparse.ArgumentParser, *, realtime: bool = Fa
                             help="hold the CPU wake-up latency at 0 us (/dev/cpu_dma_latency; idle CPUs poll "
                             "instead of sleeping) also without --rt-priority, e.g. for a fast lockstep run "
                             "(default: $MARBLE_FAST_WAKE, else only with --rt-priority)")
+    parser.add_argument("--health-file", default=os.environ.get(HEALTH_FILE_ENV, ""), metavar="PATH",
+                        help="write whether this service does its job to PATH with every health message, for a "
+                        f"container's healthcheck (deploy/healthcheck.sh) (default: ${HEALTH_FILE_ENV}, else none)")
     add_bus_arguments(parser)
     add_log_arguments(parser)  # applied by the service's __main__: marble.runtime.logs.setup_logging
 
@@ -77,6 +86,7 @@ def common_config_from_args(args: argparse.Namespace) -> CommonConfig:
     return CommonConfig(
         robot=args.robot, bus=bus_config_from_args(args), realtime_priority=int(getattr(args, "rt_priority", 0)),
         cpus=_cpu_list(getattr(args, "cpus", "")), fast_wake=bool(getattr(args, "fast_wake", False)),
+        health_file=getattr(args, "health_file", ""),
     )
 
 
@@ -161,6 +171,8 @@ class ServiceShell:
         self.task_seq = -1
         self.model = ""  # the robot model a robot-specific service drives, and its axes (announced in its health)
         self.axes = 0
+        self.heartbeat = Heartbeat(common.health_file) if common.health_file else None
+        self._beat_at, self._beat_working = -1e9, True  # the last verdict written (an axis acknowledges ~50/s)
 
     def announce(self, detail: str = "") -> None:
         """Declare the liveliness token (after the service's subscriptions exist) and say it is ready."""
@@ -190,6 +202,12 @@ class ServiceShell:
             axes=self.axes,
         )
         self._health_pub.put(encode(msg))
+        working = status != "degraded"
+        if self.heartbeat is not None and status != "stopping" and (
+                msg.stamp_s - self._beat_at >= BEAT_MIN_S or working != self._beat_working):
+            self._beat_at, self._beat_working, said = msg.stamp_s, working, self.heartbeat.error
+            if not self.heartbeat.beat(working, f"{status}: {detail}") and said is None:
+                log.warning("%s", self.heartbeat.error)
 
     def run_until_stopped(self, status: StatusFn, health_period_s: float = 0.5) -> None:
         """Publish health until SIGINT/SIGTERM (or ``self.stop``)."""

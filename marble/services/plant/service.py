@@ -48,6 +48,7 @@ log = logging.getLogger(__name__)
 
 Clock = Literal["realtime", "lockstep"]
 CATCH_UP_DEADLINE = 0.75  # behind schedule: a cycle closes this share of a period after its state went out
+STUCK_S = 1.0  # a running real-time plant whose cycle count stood still this long says it is degraded (not stepping)
 
 
 @dataclass(frozen=True, slots=True)
@@ -242,6 +243,7 @@ class PlantLoop:
         self._opening = False
         self._chain_ended = threading.Event()
         self._stopping = False
+        self._seen_cycles, self._seen_at = -1, time.monotonic()  # status(): is the clock still stepping?
         self.closed = 0  # cycles closed (= plant steps taken)
         self.phase = "warming up"
         self.finished = threading.Event()
@@ -433,7 +435,14 @@ class PlantLoop:
         status: T.Status = "ok" if self.phase == "running" else "starting"
         if self.phase == "finished":
             status = "stopping"
-        return status, f"{self.phase}, {self.config.clock} clock at {self.config.rate_hz:g} Hz", figures
+        detail = f"{self.phase}, {self.config.clock} clock at {self.config.rate_hz:g} Hz"
+        now = time.monotonic()
+        if m.cycles != self._seen_cycles or self.phase != "running" or self.config.clock != "realtime":
+            self._seen_cycles, self._seen_at = m.cycles, now  # (in lockstep it waits for the axes: not its fault)
+        elif now - self._seen_at > STUCK_S:
+            status = "degraded"
+            detail = f"not stepping: still at cycle {m.cycles} after {now - self._seen_at:.1f} s; {detail}"
+        return status, detail, figures
 
     def close(self) -> None:
         self._sub.close()

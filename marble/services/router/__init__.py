@@ -15,19 +15,24 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import threading
 from dataclasses import replace
 
 from marble.runtime import BusConfig, add_bus_arguments, bus_config_from_args, open_bus
+from marble.runtime.heartbeat import HEALTH_FILE_ENV, Heartbeat
 from marble.runtime.logs import add_log_arguments, setup_logging
 from marble.runtime.service import ready
 
 log = logging.getLogger(__name__)
 
 
-def main(config: BusConfig, stop: threading.Event | None = None) -> int:
-    """Run the router until `stop` is set or SIGINT/SIGTERM arrives; returns the exit code."""
+def main(config: BusConfig, stop: threading.Event | None = None, health_file: str | None = None) -> int:
+    """Run the router until `stop` is set or SIGINT/SIGTERM arrives; returns the exit code. ``health_file``
+    (default ``$MARBLE_HEALTH_FILE``): refreshed every 0.5 s while it runs (marble.runtime.heartbeat)."""
+    path = os.environ.get(HEALTH_FILE_ENV, "") if health_file is None else health_file
+    heartbeat = Heartbeat(path) if path else None
     config = replace(config, mode="router")
     stop = stop if stop is not None else threading.Event()
     if threading.current_thread() is threading.main_thread():
@@ -39,9 +44,14 @@ def main(config: BusConfig, stop: threading.Event | None = None) -> int:
         log.error("router failed to start: %s", exc)
         return 1
     try:
-        ready(f"router ready on {', '.join(config.listen_endpoints())}")
-        while not stop.wait(0.5):  # a timed wait keeps signal handlers responsive
-            pass
+        endpoints = ', '.join(config.listen_endpoints())
+        ready(f"router ready on {endpoints}")
+        while True:
+            if heartbeat is not None and not heartbeat.beat(True, f"routing on {endpoints}"):
+                log.warning("%s", heartbeat.error)
+                heartbeat = None
+            if stop.wait(0.5):  # a timed wait keeps signal handlers responsive
+                break
     finally:
         bus.close()
     return 0

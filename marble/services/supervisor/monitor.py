@@ -49,7 +49,9 @@ class Monitor:
         self.invaders: T.Invaders | None = None
         self.deadline: T.DeadlineReport | None = None
         self.alive: dict[str, bool] = {}
+        self.say_liveliness = False  # log each service's loss and return (compose mode: no watchdog says it)
         self.states = 0
+        self.state_at = -1e9  # monotonic time the last state came
         self.max_speed = 0.0
         self.clearance = CollisionCount()
         self.links = LinkCollisionCount()  # every link (a capsule, marble.robot.links), from q: counted simply
@@ -102,6 +104,7 @@ class Monitor:
                 self.bounds.clear()
         self.state = st
         self.states += 1
+        self.state_at = time.monotonic()
         speed = math.sqrt(st.v[0] ** 2 + st.v[1] ** 2 + st.v[2] ** 2)
         self.max_speed = max(self.max_speed, speed)
         fc = st.f_contact
@@ -142,4 +145,13 @@ class Monitor:
         self.errors.on_sample(sample.key, sample.payload, sample.encoding)
 
     def on_liveliness(self, key: str, alive: bool) -> None:
-        self.alive[key.rsplit("/", 1)[-1]] = alive
+        name = key.rsplit("/", 1)[-1]
+        was = self.alive.get(name)
+        self.alive[name] = alive
+        if not self.say_liveliness or was is None or was == alive:
+            return
+        if alive:
+            log.info("%s is back: its liveliness token is declared again", name)
+        else:
+            log.warning("%s lost its liveliness token: dead, or hung past its lease (the plant brakes a silent axis; "
+                        "the container's healthcheck and restart policy bring it back)", name)

@@ -27,6 +27,7 @@ from marble.services.supervisor.monitor import Monitor
 log = logging.getLogger(__name__)
 
 TASK_QUEUE = 64  # task commands waiting for the supervisor; beyond this the oldest is dropped and reported
+STUCK_S = 1.0  # states that came within this long, and no command for longer: the supervisor says it is degraded
 
 
 @dataclass(frozen=True, slots=True)
@@ -103,9 +104,11 @@ class Supervisor:
         self.state = step.SupervisorState()
         self.wake = Wake()
         self.monitor = Monitor(shell.boundary, config.envelope, on_state=self.wake.set, arm=config.policy.kin)
+        self.monitor.say_liveliness = not config.spawn  # spawning, the watchdog says it (and acts)
         robot = shell.robot
         bus = shell.bus
         self._cmd_pub = bus.publisher(keys.impedance(robot))
+        self._commanded_at = time.monotonic()  # the last command sent (status(): states come, commands go?)
         self._subs = [
             bus.subscribe(keys.observe(robot), self.monitor.on_state),
             bus.subscribe(keys.invaders(robot), self.monitor.on_invaders),
@@ -167,6 +170,7 @@ class Supervisor:
             return
         m.add_bound(cmd.seq, out.bound_mps)
         self._cmd_pub.put(encode(cmd))
+        self._commanded_at = time.monotonic()
         self.shell.cmd_seq = cmd.seq
 
     def take_task(self, sample: Sample) -> None:
@@ -205,6 +209,11 @@ class Supervisor:
         n = len(self.scenario.targets)
         detail = (f"{self.mode}, target {self.target_index + 1}/{n}" if self.target_index < n
                   else f"{self.mode}, all {n} targets done")
+        now = time.monotonic()
+        silent_s = now - self._commanded_at
+        if now - self.monitor.state_at < STUCK_S and silent_s > STUCK_S and not self.state.done:
+            status = "degraded"  # the plant's states come, but no command goes (not because another service died)
+            detail = f"not commanding: states come but no command for {silent_s:.1f} s; {detail}"
         if self.mode == "hold" and choice:  # the impedance chosen for the task, per eigen-axis (dashboard log)
             detail += "; chosen " + ", ".join(
                 f"m={choice[f'axis{i}_mass_kg']:.2f} kg: k={choice[f'axis{i}_k_n_per_m']:.0f} N/m "

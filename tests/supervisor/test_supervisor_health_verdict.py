@@ -1,0 +1,57 @@
+"""The supervisor's own verdict (its health status, which the container's healthcheck reads): degraded when the
+plant's states come and no command goes out; never because another service died. In compose mode it says every
+service it loses and gets back (no watchdog there to say it)."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+from testkit import SupervisorOnBus, arm_state
+
+from marble.messages import keys
+from marble.messages.codec import encode
+from marble.services.supervisor.supervisor import STUCK_S
+
+
+def test_states_that_come_with_no_command_going_out_make_the_supervisor_degraded() -> None:
+    bus = SupervisorOnBus()
+    try:
+        sup = bus.sup
+        bus.observe.put(encode(arm_state(1)))
+        assert sup.monitor.state is not None
+        assert sup.status()[0] == "ok"
+        sup._commanded_at = time.monotonic() - 2 * STUCK_S  # a policy loop that stopped commanding
+        status, detail, _ = sup.status()
+        assert status == "degraded" and "not commanding" in detail, detail
+        sup.command()  # the step commands again: fine at once
+        assert bus.commands and sup.status()[0] == "ok"
+    finally:
+        bus.close()
+
+
+def test_no_states_and_no_commands_is_not_the_supervisors_fault() -> None:
+    bus = SupervisorOnBus()
+    try:
+        sup = bus.sup
+        bus.observe.put(encode(arm_state(1)))
+        sup.monitor.state_at = time.monotonic() - 2 * STUCK_S  # the plant went silent (dead or hung)
+        sup._commanded_at = time.monotonic() - 2 * STUCK_S
+        assert sup.status()[0] == "ok"
+    finally:
+        bus.close()
+
+
+def test_in_compose_mode_each_lost_and_returned_service_is_said(caplog) -> None:
+    bus = SupervisorOnBus()
+    try:
+        m = bus.sup.monitor
+        robot = bus.shell.robot
+        with caplog.at_level(logging.INFO):
+            m.on_liveliness(keys.alive(robot, "plant"), True)  # first seen: nothing to say
+            m.on_liveliness(keys.alive(robot, "plant"), False)
+            m.on_liveliness(keys.alive(robot, "plant"), True)
+        said = [r.getMessage() for r in caplog.records if r.name.endswith("monitor")]
+        assert len(said) == 2 and "plant lost its liveliness token" in said[0] and "plant is back" in said[1], said
+    finally:
+        bus.close()
