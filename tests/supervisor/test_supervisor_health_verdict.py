@@ -55,3 +55,34 @@ def test_in_compose_mode_each_lost_and_returned_service_is_said(caplog) -> None:
         assert len(said) == 2 and "plant lost its liveliness token" in said[0] and "plant is back" in said[1], said
     finally:
         bus.close()
+
+
+def test_a_run_that_goes_on_after_its_last_target_says_once_that_every_target_is_done(caplog) -> None:
+    """Under compose the supervisor is a service: it keeps holding the last target, and says with the run's figures
+    when the demo is done (it used to run on with no word)."""
+    import asyncio
+    import dataclasses
+
+    from marble.messages import types as T
+    from marble.services.supervisor import _say_done
+
+    bus = SupervisorOnBus()
+    try:
+        sup = bus.sup
+        n = len(sup.scenario.targets)
+        bus.observe.put(encode(arm_state(1)))
+        sup.monitor.deadline = T.DeadlineReport(stamp_s=time.time(), t_s=1.0, rate_hz=1000.0, clock="realtime",
+                                                cycles=1000, on_time=(1000,) * 3, late=(0,) * 3, missing=(0,) * 3,
+                                                brake=(0,) * 3, overruns=0)
+        sup.state = dataclasses.replace(sup.state, target_index=n, targets_reached=n)
+
+        async def run() -> None:
+            stop = asyncio.Event()
+            await asyncio.wait_for(_say_done(sup, stop), 5.0)
+
+        with caplog.at_level(logging.INFO):
+            asyncio.run(run())
+        said = [r.getMessage() for r in caplog.records if "targets done" in r.getMessage()]
+        assert len(said) == 1 and f"all {n} targets done ({n} reached)" in said[0] and "collisions 0" in said[0], said
+    finally:
+        bus.close()

@@ -103,6 +103,8 @@ async def run(config: SupervisorConfig) -> dict[str, object]:
                         tg.create_task(progress(sup, stop))
                     tg.create_task(_end_watch(sup, children, stop))
                     tg.create_task(_task_loop(sup, stop))
+                    if not config.until_done and not sup.scenario.loop_targets:
+                        tg.create_task(_say_done(sup, stop))
                     if config.spawn:
                         tg.create_task(_watchdog(sup, children, stop))
                 wall = time.monotonic() - started
@@ -206,6 +208,18 @@ def _finishing(sup: Supervisor, child: Child) -> bool:
         return False
     duration_s, state = sup.config.duration_s, sup.monitor.state
     return duration_s is not None and state is not None and state.t_s >= duration_s - 0.1
+
+
+async def _say_done(sup: Supervisor, stop: asyncio.Event) -> None:
+    """A run that does not end with its targets (a service under compose, marble up without --until-done) says once
+    when the last target is done, with the run's figures, and goes on holding it."""
+    n = len(sup.scenario.targets)
+    while not stop.is_set():
+        await asyncio.sleep(0.5)
+        if sup.target_index >= n and (fields := progress_fields(sup)) is not None:
+            log.info("all %d targets done (%d reached): %s; holding the last one (stop it: Ctrl-C, or docker-compose "
+                     "down)", n, sup.targets_reached, "  ".join(fields))
+            return
 
 
 async def _end_watch(sup: Supervisor, children: Children, stop: asyncio.Event) -> None:
