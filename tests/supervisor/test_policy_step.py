@@ -126,21 +126,21 @@ def test_states_a_link_held_and_delivered_late_in_a_burst_are_not_commanded_from
     at rest) were beaten by 0.02-0.04 m/s. A command is planned from a current state only."""
     run = Run()
     assert run.at(0.0).command is not None, "a current state is commanded"
-    outs = [run.at(0.02 * k, late_s=1.3 - 0.1 * k, wall_s=WALL_S + 1.3 + 0.001 * k) for k in range(1, 12)]
+    outs = [run.at(0.02 * k, late_s=1.3 - 0.1 * k, wall_s=WALL_S + 1.3 + 0.001 * k) for k in range(1, 11)]
     assert all(o.command is None for o in outs), \
-        f"no command from a state observed 0.2-1.2 s after its stamp: {[o.command.seq for o in outs if o.command]}"
+        f"no command from a state observed 0.3-1.2 s after its stamp: {[o.command.seq for o in outs if o.command]}"
     said = [e for o in outs for e in o.events]
     assert len(said) == 1 and "after their stamp" in said[0], f"said once, with why: {said}"
-    assert run.state.stale_states == 11, f"every due step counted: {run.state.stale_states}"
+    assert run.state.stale_states == 10, f"every due step counted: {run.state.stale_states}"
     qd = (0.1, 0.0, 0.0)  # the arm moves now (turning at 0.1 rad/s, ~0.06 m/s at the end-point)
-    current = run.at(0.24, qd=qd, late_s=0.003)
+    current = run.at(0.22, qd=qd, late_s=0.003)
     speed = float(np.linalg.norm(arm.end_point_velocity(np.asarray(Q), np.asarray(qd))))
     assert current.command is not None and current.command.seq == 2, "the first current state is commanded at once"
     assert current.bound_mps >= speed, \
         f"its bound is from the arm as it is now: {current.bound_mps:.4f} m/s >= {speed:.4f} m/s"
     assert not run.state.stale, "current again"
-    late = run.at(0.26, late_s=0.099)
-    assert late.command is not None, f"a state 0.1 s old or younger is current ({STALE_STATE_S} s)"
+    late = run.at(0.24, late_s=0.24)
+    assert late.command is not None, f"a state {STALE_STATE_S} s old or younger is current (a starved supervisor's)"
 
 
 def test_a_restarted_plant_is_commanded_at_once_and_its_target_timeout_counts_from_the_restart():

@@ -43,8 +43,10 @@ from marble.services.supervisor import policy
 # 80 ms, planned from states 1.3 to 0.2 s old, their bounds those of the braked arm at rest then, while the first of
 # them (a hill at the end-point) had already set the arm moving at 0.02-0.04 m/s: 2-4 states over bounds of ~1e-6
 # m/s, in half the runs. Observed states otherwise come 3 ms after their stamp (p99 8 ms; 0.05 s at the warm-up,
-# whose state 0 is re-sent every 50 ms). Hosts' clocks must agree to well within this.
-STALE_STATE_S = 0.1
+# whose state 0 is re-sent every 50 ms). 0.1 s also stopped the commands on a loaded machine (a CPU hog beside the
+# tests: states reached a starved supervisor >0.1 s late, its commands expired and the axes held); at 0.25 s (the
+# commands' ttl) the healed partition gave 0 violations in 5 of 5 runs. Hosts' clocks must agree to well within this.
+STALE_STATE_S = 0.25
 
 
 @dataclass(frozen=True, slots=True)
