@@ -59,6 +59,7 @@ from marble.messages.validate import (
     check_task,
     speed_limit,
 )
+from marble.services.axis import STALE_AFTER_TTL_S
 
 pytestmark = pytest.mark.integration
 
@@ -125,6 +126,12 @@ class Oracle:
             return "unsure" if near else "reject"  # a rejection that a stamp near the limit may have decided
         if near:
             return "unsure"
+        if name == "impedance_command":  # the axes drop a command that comes past its time to live
+            late = now - msg.stamp_s - msg.ttl_s - STALE_AFTER_TTL_S  # type: ignore[attr-defined]
+            if abs(late) < 0.5:
+                return "unsure"
+            if late > 0:
+                return "reject"
         return self._speed(msg) if name == "impedance_command" else "accept"  # type: ignore[arg-type]
 
     def _speed(self, cmd: T.ImpedanceCommand) -> str:
