@@ -32,6 +32,7 @@ DEFAULT_PEER_LISTEN = "tcp/127.0.0.1:0"
 DEFAULT_TLS_ROUTER_ENDPOINT = "tls/127.0.0.1:7447"
 DEFAULT_TLS_PEER_LISTEN = "tls/127.0.0.1:0"
 DEFAULT_LEASE_MS = 1000
+LEASE_ENV = "MARBLE_LEASE_MS"  # what --lease-ms defaults to when set
 # Connection retry to the `connect` endpoints (the router): bounded at 1 s so a restarted router is back in
 # about a second, whatever its downtime (zenoh's default backoff grows to 4 s).
 RETRY_PERIOD_INIT_MS = 250
@@ -258,7 +259,7 @@ def add_bus_arguments(parser: argparse.ArgumentParser, *, fixed_mode: Mode | Non
     group.add_argument(
         "--lease-ms",
         type=int,
-        default=env.get("MARBLE_LEASE_MS") or DEFAULT_LEASE_MS,  # (a string from the environment: parsed as given)
+        default=env.get(LEASE_ENV) or DEFAULT_LEASE_MS,  # (a string from the environment: parsed as given)
         help="link lease in ms: a hung process is declared gone after about this long (default: $MARBLE_LEASE_MS "
         f"or {DEFAULT_LEASE_MS})",
     )

@@ -17,7 +17,10 @@ Off unless a path is given (``--health-file``, ``$MARBLE_HEALTH_FILE``): compose
 
 from __future__ import annotations
 
+import logging
 import os
+
+log = logging.getLogger(__name__)
 
 HEALTH_FILE_ENV = "MARBLE_HEALTH_FILE"
 
@@ -27,16 +30,18 @@ class Heartbeat:
         self.path = path
         self._tmp = f"{path}.{os.getpid()}.tmp"
         self._pid = os.getpid()
-        self.error: str | None = None  # why the last write failed (said once by the caller), else None
+        self.error: str | None = None  # why the last write failed, else None
 
     def beat(self, working: bool, detail: str) -> bool:
-        """Write the verdict; False (and ``error`` set) if the file could not be written."""
+        """Write the verdict; False (and ``error`` set, logged when it starts failing) if it could not be written."""
         line = f"{'ok' if working else 'stuck'} {self._pid} {' '.join(detail.split())[:300]}\n"
         try:
             with open(self._tmp, "w", encoding="utf-8") as f:
                 f.write(line)
             os.replace(self._tmp, self.path)
         except OSError as exc:
+            if self.error is None:
+                log.warning("cannot write the health file %s: %s", self.path, exc.strerror)
             self.error = f"cannot write the health file {self.path}: {exc.strerror}"
             return False
         self.error = None

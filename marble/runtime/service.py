@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import gc
-import logging
 import os
 import signal
 import sys
@@ -31,7 +30,6 @@ from marble.runtime.config import BusConfig, add_bus_arguments, bus_config_from_
 from marble.runtime.heartbeat import HEALTH_FILE_ENV, Heartbeat
 from marble.runtime.logs import add_log_arguments
 
-log = logging.getLogger(__name__)
 BEAT_MIN_S = 0.25  # the health file is rewritten at most this often, unless the verdict changed
 
 StatusFn = Callable[[], tuple[T.Status, str, dict[str, float]]]
@@ -205,9 +203,8 @@ class ServiceShell:
         working = status != "degraded"
         if self.heartbeat is not None and status != "stopping" and (
                 msg.stamp_s - self._beat_at >= BEAT_MIN_S or working != self._beat_working):
-            self._beat_at, self._beat_working, said = msg.stamp_s, working, self.heartbeat.error
-            if not self.heartbeat.beat(working, f"{status}: {detail}") and said is None:
-                log.warning("%s", self.heartbeat.error)
+            self._beat_at, self._beat_working = msg.stamp_s, working
+            self.heartbeat.beat(working, f"{status}: {detail}")
 
     def run_until_stopped(self, status: StatusFn, health_period_s: float = 0.5) -> None:
         """Publish health until SIGINT/SIGTERM (or ``self.stop``)."""

@@ -198,19 +198,25 @@ def test_a_hung_plant_freezes_the_arm_is_seen_by_its_lease_and_replaced(tmp_path
     assert_arm_safe(h)
 
 
+def assert_loop_went_on(h: Hang, what: str) -> int:
+    """The plant kept its period through the hang, its axes braked only briefly; returns the most braked periods."""
+    before = h.report_before()
+    after = next(r for r in h.deadline.messages() if r.stamp_s > h.w_cont)
+    cycles = after.cycles - before.cycles
+    assert cycles > 0.9 * STOP_S * h.rate_hz, f"{what} ({cycles} cycles)"
+    braked = max(b - a for a, b in zip(before.brake, after.brake, strict=True))
+    # The one disturbance: as each peer's lease of the hung one expires, the loop stalls for a few periods (the
+    # braked burst measured 10-30 ms of every axis); anything near a tenth of the outage would be more than that.
+    assert braked < 0.1 * STOP_S * h.rate_hz, f"the axes were braked only briefly ({braked} periods)"
+    return braked
+
+
 @pytest.mark.parametrize("victim,extra", [("perception", ()), ("dashboard", ("--dashboard",))])
 def test_a_hung_perception_or_dashboard_is_seen_by_its_lease_and_replaced_while_the_loop_goes_on(
         tmp_path, rt_rate, victim, extra):
     h = hang(tmp_path, rt_rate, victim, *extra)
     seen, killed, back = assert_lease_detected_and_replaced(h)
-    before = h.report_before()
-    after = next(r for r in h.deadline.messages() if r.stamp_s > h.w_cont)
-    cycles = after.cycles - before.cycles
-    assert cycles > 0.9 * STOP_S * h.rate_hz, f"the loop kept its period while {victim} hung ({cycles} cycles)"
-    braked = max(b - a for a, b in zip(before.brake, after.brake, strict=True))
-    # The one disturbance: as each peer's lease of the hung one expires, the loop stalls for a few periods (the
-    # braked burst measured 10-30 ms of every axis); anything near a tenth of the outage would be more than that.
-    assert braked < 0.1 * STOP_S * h.rate_hz, f"the axes were braked only briefly ({braked} periods)"
+    braked = assert_loop_went_on(h, f"the loop kept its period while {victim} hung")
     assert h.in_force(0.5, STOP_S) > 0.9, "the supervisor's commands stayed in force through the hang"
     fresh = h.invaders.first_stamped_after(h.w_stop + back) if victim == "perception" else None
     assert victim != "perception" or fresh is not None, "the new perception publishes invaders"
@@ -223,12 +229,7 @@ def test_a_hung_perception_or_dashboard_is_seen_by_its_lease_and_replaced_while_
 def test_a_hung_router_stops_nothing_the_peers_carry_the_loop_and_it_resumes(tmp_path, rt_rate):
     h = hang(tmp_path, rt_rate, "router")
     assert h.resumed and h.report["restarts"] == 0, "no token, no kill: the router resumes, nothing restarts"
-    before = h.report_before()
-    after = next(r for r in h.deadline.messages() if r.stamp_s > h.w_cont)
-    cycles = after.cycles - before.cycles
-    assert cycles > 0.9 * STOP_S * h.rate_hz, f"the peers' direct links carried the loop ({cycles} cycles)"
-    braked = max(b - a for a, b in zip(before.brake, after.brake, strict=True))
-    assert braked < 0.1 * STOP_S * h.rate_hz, f"the axes were braked only briefly ({braked} periods)"
+    braked = assert_loop_went_on(h, "the peers' direct links carried the loop")
     assert h.in_force(0.5, STOP_S) > 0.9, "the supervisor's commands reached the axes through the hang"
     measured(h, braked_periods=float(braked), safe_stop_s=h.said("safe stop"),
              every_token_back_s=h.every_token_back_s)

@@ -87,3 +87,11 @@ def test_the_plant_closing_its_token_at_the_end_of_its_duration_is_not_said_to_b
     assert not _finishing(sup(5.0), plant), "mid-run: a lost token may be a hang"  # type: ignore[arg-type]
     assert not _finishing(sup(9.95, None), plant), "no duration: it never finishes"  # type: ignore[arg-type]
     assert not _finishing(sup(9.95), axis), "only the plant finishes"  # type: ignore[arg-type]
+
+
+def test_a_lease_other_than_the_one_the_environment_gives_the_children_is_handed_on(monkeypatch):
+    """With $MARBLE_LEASE_MS=300, a child started without the option would take 300: marble up --lease-ms 1000
+    (the built-in default) must say so, and marble up at the environment's own lease need not."""
+    monkeypatch.setenv("MARBLE_LEASE_MS", "300")
+    assert all(lease_of(argv) == "1000" for argv in children_argv("--lease-ms", "1000").values())
+    assert all(lease_of(argv) is None for argv in children_argv().values()), "300 from the environment for all"

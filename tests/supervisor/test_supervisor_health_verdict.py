@@ -30,6 +30,22 @@ def test_states_that_come_with_no_command_going_out_make_the_supervisor_degraded
         bus.close()
 
 
+def test_states_that_come_late_and_so_no_command_is_not_the_supervisors_fault() -> None:
+    """A link that holds the states (or a clock behind): the step sends no command from them and says why; the
+    healthcheck must not end the supervisor for it."""
+    import dataclasses
+
+    bus = SupervisorOnBus()
+    try:
+        sup = bus.sup
+        bus.observe.put(encode(arm_state(1)))
+        sup._commanded_at = time.monotonic() - 2 * STUCK_S
+        sup.state = dataclasses.replace(sup.state, stale=True)
+        assert sup.status()[0] == "ok"
+    finally:
+        bus.close()
+
+
 def test_no_states_and_no_commands_is_not_the_supervisors_fault() -> None:
     bus = SupervisorOnBus()
     try:

@@ -47,9 +47,8 @@ def main(config: BusConfig, stop: threading.Event | None = None, health_file: st
         endpoints = ', '.join(config.listen_endpoints())
         ready(f"router ready on {endpoints}")
         while True:
-            if heartbeat is not None and not heartbeat.beat(True, f"routing on {endpoints}"):
-                log.warning("%s", heartbeat.error)
-                heartbeat = None
+            if heartbeat is not None:
+                heartbeat.beat(True, f"routing on {endpoints}")
             if stop.wait(0.5):  # a timed wait keeps signal handlers responsive
                 break
     finally:

@@ -4,11 +4,12 @@ reports at the end."""
 from __future__ import annotations
 
 import math
+import os
 
 from marble.messages import types as T
 from marble.messages.validate import envelope_arguments
 from marble.robot import DEFAULT_MODEL
-from marble.runtime.config import DEFAULT_LEASE_MS
+from marble.runtime.config import DEFAULT_LEASE_MS, LEASE_ENV
 from marble.services.supervisor import identity
 from marble.services.supervisor.children import Child, Children, python_module
 from marble.services.supervisor.supervisor import Supervisor, SupervisorConfig
@@ -27,7 +28,8 @@ def lease_args(config: SupervisorConfig) -> list[str]:
     (measured, zenoh 1.10.2: ``marble up --lease-ms 300`` that kept it to itself saw a SIGSTOPped plant go after
     1.0 s, the default lease; handed on, after 0.3 s)."""
     lease_ms = config.common.bus.lease_ms
-    return [] if lease_ms == DEFAULT_LEASE_MS else ["--lease-ms", str(lease_ms)]
+    theirs = (os.environ.get(LEASE_ENV) or str(DEFAULT_LEASE_MS)).strip()  # what a child takes without the option
+    return [] if str(lease_ms) == theirs else ["--lease-ms", str(lease_ms)]
 
 
 def router_child(config: SupervisorConfig) -> Child:

@@ -211,7 +211,8 @@ class Supervisor:
                   else f"{self.mode}, all {n} targets done")
         now = time.monotonic()
         silent_s = now - self._commanded_at
-        if now - self.monitor.state_at < STUCK_S and silent_s > STUCK_S and not self.state.done:
+        if now - self.monitor.state_at < STUCK_S and silent_s > STUCK_S and not self.state.done \
+                and not self.state.stale:  # (states that come late are a link's or a clock's doing: said by the step)
             status = "degraded"  # the plant's states come, but no command goes (not because another service died)
             detail = f"not commanding: states come but no command for {silent_s:.1f} s; {detail}"
         if self.mode == "hold" and choice:  # the impedance chosen for the task, per eigen-axis (dashboard log)
