@@ -38,7 +38,7 @@ import msgpack
 import msgspec
 import pytest
 import zenoh
-from faultkit import MARK, ROBOT, ROOT, LooseState, MarbleUp, eventually, tap
+from faultkit import MARK, ROBOT, ROOT, LooseState, MarbleUp, Recording, eventually, tap
 from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
@@ -93,11 +93,14 @@ CHEAP_PER_EXAMPLE = 3  # seeded byte-level mutations sent with each hypothesis e
 
 class Oracle:
     """Predicts whether the readers of a key reject a payload: "reject", "accept" or "unsure" (a verdict that
-    depends on the receiver's timing or state: a stamp near the skew limit, a speed bound near the limit)."""
+    depends on the receiver's timing or state: a stamp near the skew limit, a speed bound near the limit).
+
+    ``states`` are the plant's states of the last second: an axis bounds a command's speed from its own state,
+    newer than any of these, and the arm may have slowed down or sped up since."""
 
     def __init__(self) -> None:
         sink = self._sink = Boundary("oracle")
-        self.state: LooseState | None = None
+        self.states: list[LooseState] = []
         self._hot = {"plant_state": HotDecoder(sink, T.PlantState), "axis_effort": HotDecoder(sink, T.AxisEffort)}
         self._plain = {"deadline_report": Decoder(T.DeadlineReport), "error_report": Decoder(T.ErrorReport)}
         self._typed = {"impedance_command": Decoder(T.ImpedanceCommand), "task_command": Decoder(T.TaskCommand),
@@ -135,18 +138,22 @@ class Oracle:
         return self._speed(msg) if name == "impedance_command" else "accept"  # type: ignore[arg-type]
 
     def _speed(self, cmd: T.ImpedanceCommand) -> str:
-        s = self.state
-        if s is None:
+        if not self.states:
             return "unsure"
-        bound = speed_bound(core_scalar.PointField.of(to_field(cmd)), s.q, s.qd, ARM, M_MIN)
+        pf = core_scalar.PointField.of(to_field(cmd))
         limit = speed_limit(cmd, ENV)
-        if 0.5 * limit <= bound <= 2.0 * limit:
-            return "unsure"  # the axis bounds from its own, newer state (ours may be a second old on a busy machine)
+        moving = max(speed_bound(pf, s.q, s.qd, ARM, M_MIN) for s in self.states)
+        if moving < 0.5 * limit:
+            return "accept"
+        # The arm's kinetic energy comes and goes within a fraction of a second (CI once had a command refused
+        # from a fast state that the axis, from its newer, slower one, rightly accepted): a rejection the oracle
+        # is sure of comes from the field's potential alone, with the arm at rest, wherever it was of late.
+        still = min(speed_bound(pf, s.q, (0.0, 0.0, 0.0), ARM, M_MIN) for s in self.states)
         try:
-            check_speed_bound(cmd, bound, ENV)
+            check_speed_bound(cmd, still / 2.0, ENV)
         except Rejected:
             return "reject"
-        return "accept"
+        return "unsure"
 
 
 # --- what the fuzzer sends ------------------------------------------------------------------------------------
@@ -359,6 +366,14 @@ def peek_seq(payload: bytes, encoding: str) -> int | None:
         return None
 
 
+def recent(rec: Recording, window_s: float) -> list[LooseState]:
+    """The states that came in the last ``window_s`` seconds (read from the end: the recording grows long)."""
+    with rec.lock:
+        t_end = time.monotonic() - window_s
+        out = list(itertools.takewhile(lambda item: item[0] >= t_end, reversed(rec.items)))
+    return [m for _, _, m in out]
+
+
 def fuzz_running_system(tmp_path, n_messages: int) -> None:  # type: ignore[no-untyped-def]
     up = MarbleUp(tmp_path, "--clock", "lockstep", "--scenario", "invaders", "--duration", "600")
     try:
@@ -398,7 +413,7 @@ def fuzz_running_system(tmp_path, n_messages: int) -> None:  # type: ignore[no-u
                       derandomize=True, phases=[Phase.generate], suppress_health_check=list(HealthCheck))
             @given(shot=shots(counter), seed=st.integers(0, 2**32))
             def drive(shot: Shot, seed: int) -> None:
-                oracle.state = observed.last()
+                oracle.states = recent(observed, 1.0)
                 for s in (shot, *cheap_shots(random.Random(seed), counter, CHEAP_PER_EXAMPLE)):
                     send(s)
                     time.sleep(0.0005)  # leave the services (and our own bus threads) some CPU
@@ -433,8 +448,9 @@ def fuzz_running_system(tmp_path, n_messages: int) -> None:  # type: ignore[no-u
     valid = {s for s, v in sent.seq_verdict.items() if v == "accept"} | own
     maybe = {s for s, v in sent.seq_verdict.items() if v == "unsure"}
     bad = {s for s, v in sent.seq_verdict.items() if v == "reject"} - valid - maybe
-    assert not acked & bad and not applied & bad, f"refused commands never acknowledged or applied: " \
-                                                  f"{sorted(acked & bad)[:5]} {sorted(applied & bad)[:5]}"
+    wrongly = sorted((acked | applied) & bad)[:5]
+    assert not wrongly, f"refused commands never acknowledged or applied: acknowledged {sorted(acked & bad)[:5]}, " \
+                        f"applied {sorted(applied & bad)[:5]}: {[(q, sent.seq_shots.get(q)) for q in wrongly]}"
     odd = (applied | acked) - valid - maybe
     assert not odd, f"only commands that were sent, and valid: {[(q, sent.seq_shots.get(q)) for q in odd]}"
     assert any(s >= SEQ0 for s in applied), "valid fuzz commands were applied too (the test can tell)"
