@@ -89,3 +89,45 @@ def test_no_router_without_a_router_listening_says_what_to_do_and_starts_nothing
     assert "python -m marble.services.router --listen" in proc.stderr, "the message says how to start one"
     assert not (tmp_path / "logs-arm1").exists(), "no service was started"
     assert time.monotonic() - t < 30
+
+
+def _router(endpoint: str, *more: str) -> subprocess.Popen[str]:
+    proc = subprocess.Popen([sys.executable, "-m", "marble.services.router", "--listen", endpoint, *more], cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout is not None
+    assert proc.stdout.readline().startswith(f"router ready on {endpoint}")
+    return proc
+
+
+def test_a_robot_that_would_start_its_router_on_a_taken_port_is_told_to_share_it_and_starts_nothing(tmp_path):
+    router_ep = f"tcp/127.0.0.1:{free_port()}"
+    first = _router(router_ep)
+    try:
+        argv = [*MARBLE, "up", "--quiet", "--no-dashboard", "--router", router_ep, "--robot", "right",
+                "--duration", "2", "--log-dir", str(tmp_path / "logs-right")]
+        proc = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2, proc.stdout + proc.stderr
+        assert f"something already listens at {router_ep}" in proc.stderr
+        assert f"--no-router --router {router_ep}" in proc.stderr, "the message says how to share it"
+        assert not (tmp_path / "logs-right").exists(), "no service was started"
+        assert first.poll() is None, "the first router runs on"
+    finally:
+        first.terminate()
+        first.communicate(timeout=10)
+
+
+@pytest.mark.parametrize(("if_taken", "code"), [((), 2), (("--if-taken", "stop"), 0)])
+def test_a_router_whose_port_is_taken_says_what_to_do_and_exits_without_a_traceback(if_taken, code):
+    router_ep = f"tcp/127.0.0.1:{free_port()}"
+    first = _router(router_ep)
+    try:
+        second = subprocess.run([sys.executable, "-m", "marble.services.router", "--listen", router_ep, *if_taken],
+                                cwd=ROOT, capture_output=True, text=True, timeout=30)
+        assert second.returncode == code, second.stderr  # 0 under compose: restart: on-failure leaves it down
+        assert f"cannot listen on {router_ep}: the port is taken" in second.stderr
+        assert "MARBLE_ROUTER_PORT" in second.stderr and "--no-router" in second.stderr, "it says what to do"
+        assert "Traceback" not in second.stderr and "router ready" not in second.stdout
+        assert first.poll() is None, "the first router runs on"
+    finally:
+        first.terminate()
+        first.communicate(timeout=10)

@@ -191,6 +191,15 @@ def check_router_listening(endpoint: str, timeout_s: float = 2.0) -> None:
                          f"{endpoint}`), or drop --no-router to start one with this system")
 
 
+def check_router_port_free(endpoint: str) -> None:
+    """``marble up`` starts its own router at ``endpoint``: something that already listens there (another robot's
+    ``marble up``, a router, a compose project) would make it fail; ValueError says so and what to do."""
+    if not_listening(endpoint, 0.5) is None:
+        raise ValueError(f"something already listens at {endpoint} (another `marble up`, a router or a compose "
+                         f"project): share that router (--no-router --router {endpoint}, each robot with its own "
+                         "--robot name), or start this system's own router elsewhere (--router tcp/127.0.0.1:PORT)")
+
+
 def config_from_args(args: argparse.Namespace, *, embedded: bool) -> SupervisorConfig:
     common = common_config_from_args(args)
     dashboard = embedded and dashboard_available() and not getattr(args, "no_dashboard", True)
@@ -206,6 +215,8 @@ def config_from_args(args: argparse.Namespace, *, embedded: bool) -> SupervisorC
         common = dataclasses.replace(common, bus=bus)
         if args.no_router:
             check_router_listening(router)
+        else:
+            check_router_port_free(router)
     describe(args.model)  # a description marble cannot drive: exit 2 naming the file, the joint and the fix
     return SupervisorConfig(
         common=common,
