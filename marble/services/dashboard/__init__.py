@@ -66,6 +66,21 @@ def port_or_free(port: int, bind: str) -> int:
         return int(s.getsockname()[1])
 
 
+def listening(port: int, timeout_s: float = 3.0) -> bool:
+    """Whether this process listens on TCP ``port`` within ``timeout_s`` (a server started on another thread)."""
+    import psutil
+
+    me = psutil.Process()
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if any(c.status == psutil.CONN_LISTEN and c.laddr and c.laddr.port == port
+               for c in me.net_connections(kind="tcp")):
+            return True
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+
+
 def leave_realtime(nice: int = 5) -> str:
     """Normal scheduling, nice ``nice``, for every thread of this process: the dashboard must never compete
     with the loop. A parent running SCHED_FIFO (the embedded supervisor) hands its policy to its children, and
@@ -112,12 +127,25 @@ def main(config: DashboardConfig, bus: Bus | None = None) -> int:
     url = ""
     if config.serve:
         grpc = (config.bind, port_or_free(config.grpc_port, config.bind))
-        viewer = ViewerServer(config.bind, port_or_free(config.web_port, config.bind), None, grpc[1])
+        try:  # bound here, so the address it advertises is its own; taken since the check: another free one
+            viewer = ViewerServer(config.bind, port_or_free(config.web_port, config.bind), None, grpc[1])
+        except OSError:
+            viewer = ViewerServer(config.bind, 0, None, grpc[1])
         copy_viewer_files(viewer)
         host = {"127.0.0.1": "127.0.0.1", "0.0.0.0": socket.gethostname()}.get(config.bind, config.bind)
         url = recorder.viewer_url(viewer.port, grpc[1], host)
     with ServiceShell(config.common, "dashboard", bus) as shell:
         rec = recorder.open_recording(config.rrd_path, grpc, name=f"marble {shell.robot}")
+        if grpc is not None and not listening(grpc[1]):
+            # Rerun's server binds on its own thread and only logs a failure: another dashboard took the port
+            # between the check and the bind. Advertising it would show that one's robot; a restart takes a free one.
+            log.error("the Rerun data port %d was taken by another process before this dashboard could bind it "
+                      "(another robot's dashboard?): not advertising it; exiting so that a restart takes a free "
+                      "port (or give --grpc-port another port)", grpc[1])
+            rec.disconnect()
+            if viewer is not None:
+                viewer.close()
+            return 1
         if viewer is not None:
             viewer.start()
         logic = DashboardLogic(shell.boundary, config.arm, config.plant_wall, config.model)
