@@ -7,6 +7,7 @@ from __future__ import annotations
 import logging
 import time
 
+import msgspec
 from testkit import SupervisorOnBus, arm_state
 
 from marble.messages import keys
@@ -100,5 +101,20 @@ def test_a_run_that_goes_on_after_its_last_target_says_once_that_every_target_is
             asyncio.run(run())
         said = [r.getMessage() for r in caplog.records if "targets done" in r.getMessage()]
         assert len(said) == 1 and f"all {n} targets done ({n} reached)" in said[0] and "collisions 0" in said[0], said
+    finally:
+        bus.close()
+
+
+def test_the_supervisors_health_counts_the_states_that_beat_their_energy_bound() -> None:
+    bus = SupervisorOnBus()
+    try:
+        sup = bus.sup
+        sup.monitor.add_bound(5, 0.05)  # command 5 allows 5 cm/s
+        fast = msgspec.structs.replace(arm_state(1, qd=(0.0, 0.0, 0.5)), cmd_seq=5)  # the prismatic axis at 0.5 m/s
+        bus.observe.put(encode(msgspec.structs.replace(fast, qd=(0.0, 0.0, 0.0), v=(0.0, 0.0, 0.0))))
+        assert sup.status()[2]["speed_bound_violations"] == 0.0
+        bus.observe.put(encode(msgspec.structs.replace(fast, seq=2, t_s=2e-3)))
+        bus.observe.put(encode(msgspec.structs.replace(fast, seq=3, t_s=3e-3)))
+        assert sup.status()[2]["speed_bound_violations"] == 2.0, "marble status and a healthcheck can see them"
     finally:
         bus.close()

@@ -69,6 +69,7 @@ ALIGN_WAIT_S = 0.02  # the longest a command waits for the slack after an effort
 # it (a partition healing delivered 25-35 queued commands at once, and the axes applied them one per period, the
 # arm then beating the bound computed for them). Hosts' clocks must agree to within this.
 STALE_AFTER_TTL_S = 0.25
+NO_STATE_S = 0.5  # a command in force with no state for this long applies nothing: the status says so
 _NO_FIELD = scalar.PointField.of(Field())  # what a holding axis applies: no potential, damping only
 
 
@@ -311,6 +312,10 @@ class AxisWorker:
             figures["orientation_norm"] = pose.quaternion_norm
         if self.active is None:
             return "holding", "no impedance command yet: holding (damping only)", figures
+        silent_s = time.monotonic() - self._last_state_s
+        if silent_s > NO_STATE_S:  # nothing to answer: the command waits (the plant's to fix, not this axis's)
+            since = "no state yet" if self.answered == 0 else f"no state for {silent_s:.1f} s"
+            return "ok", f"command {self.active.seq} accepted, but {since} from the plant: nothing applied", figures
         if self.holding:
             return "holding", f"command {self.active.seq} expired: holding (damping only)", figures
         return "ok", f"command {self.active.seq} in force", figures

@@ -197,6 +197,7 @@ class Supervisor:
             "collisions_by_invader": float(self.monitor.collisions_by_invader),
             "max_speed_mps": self.monitor.max_speed,
             "speed_bound_mps": self.monitor.max_bound,
+            "speed_bound_violations": float(self.monitor.bound_violations),  # states faster than their bound
             "safe_stops": float(self.safe_stops),
             "envelope_refusals": float(self.envelope_refusals),
             "safe_stop_lowered": float(self.safe_stop_lowered),
