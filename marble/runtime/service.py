@@ -4,7 +4,7 @@ A service's ``main(config)`` does::
 
     with ServiceShell(config.common, "axis0") as shell:
         shell.bus.subscribe(...)
-        shell.run_until_stopped(health_period_s=0.5, status=lambda: ("ok", "", {}))
+        shell.run_until_stopped(status=lambda: ("ok", "", {}))
 """
 
 from __future__ import annotations
@@ -31,6 +31,9 @@ from marble.runtime.heartbeat import HEALTH_FILE_ENV, Heartbeat
 from marble.runtime.logs import add_log_arguments
 
 BEAT_MIN_S = 0.25  # the health file is rewritten at most this often, unless the verdict changed
+# Each service's health message this often: the supervisor says a service that has sent none for 0.3 s (hung, or
+# starved of CPU) within the 0.5 s a hang must be seen in, whatever the lease (marble.services.supervisor.monitor).
+HEALTH_PERIOD_S = 0.1
 
 StatusFn = Callable[[], tuple[T.Status, str, dict[str, float]]]
 
@@ -206,7 +209,7 @@ class ServiceShell:
             self._beat_at, self._beat_working = msg.stamp_s, working
             self.heartbeat.beat(working, f"{status}: {detail}")
 
-    def run_until_stopped(self, status: StatusFn, health_period_s: float = 0.5) -> None:
+    def run_until_stopped(self, status: StatusFn, health_period_s: float = HEALTH_PERIOD_S) -> None:
         """Publish health until SIGINT/SIGTERM (or ``self.stop``)."""
         with handle_stop_signals(self.stop):
             while not self.stop.is_set():

@@ -5,9 +5,10 @@ plant's deadline monitor braking a silent axis, the axes' command time-to-live, 
 up`` sees expire), what the arm did meanwhile (braked, held, safe stop; no collision, nothing faster than the energy
 bound of its command), when the hung process was replaced (or resumed) and when the arm moved again.
 
-``marble up`` runs with ``--lease-ms 300`` (handed to every child): a hung process is declared gone ~0.3 s after the
-last message it sent (zenoh sends keep-alives every quarter lease), which leaves 0.2 s of the issue's 0.5 s for
-``marble up`` (its watchdog looks every 0.05 s) on a loaded machine. With the default lease (1 s) it is ~1.0 s.
+``marble up`` runs as a user starts it, with the default lease (1 s). A hung service is said within the issue's
+0.5 s by its silence: every service sends a health message every 0.1 s, and the supervisor says one that has sent
+none for 0.3 s. Its lease expiring (~1 s) is what makes ``marble up`` kill it, 1.5 s later (a 0.3 s lease, used
+for that before, killed a perception starved of CPU three times in a 15-minute soak beside a CPU hog).
 The rate is what the machine holds now (``rt_rate``, conftest.py); the figures are printed as one JSON line.
 """
 
@@ -31,7 +32,8 @@ from marble.messages import types as T
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow, pytest.mark.timeout(150)]
 
-LEASE_S = 0.3
+LEASE_S = 1.0  # marble's default
+SILENT_S = 0.3  # marble.services.supervisor.monitor.SILENT_S
 GRACE_S = 1.5  # marble up's watchdog: a lost token kills its child this long after it was seen gone
 DETECT_S = 0.5  # the issue's bound
 STOP_S = 5.0
@@ -90,8 +92,7 @@ def victim_process(up: MarbleUp, victim: str) -> psutil.Process:
 
 def hang(tmp_path, rate_hz: float, victim: str, *extra: str) -> Hang:
     h = Hang(victim, rate_hz)
-    up = MarbleUp(tmp_path, "--scenario", "soak", "--duration", "600", "--rate", str(rate_hz),
-                  "--lease-ms", str(int(LEASE_S * 1000)), *extra)
+    up = MarbleUp(tmp_path, "--scenario", "soak", "--duration", "600", "--rate", str(rate_hz), *extra)
     try:
         up.wait_ready()
         with tap(up.endpoint) as t:
@@ -147,18 +148,29 @@ def assert_arm_safe(h: Hang) -> None:
     assert h.every_token_back_s is not None, "afterwards every service is reachable through the router again"
 
 
-def assert_lease_detected_and_replaced(h: Hang) -> tuple[float, float, float]:
-    """marble up saw the token go within the bound, killed the child a grace later, and its replacement is back."""
+def assert_silence_said(h: Hang) -> float:
+    silent = h.said(f"{h.victim} silent for")
+    # (its last health message went out up to 0.1 s before the SIGSTOP)
+    assert silent is not None and SILENT_S - 0.15 <= silent <= DETECT_S, \
+        f"marble up said {h.victim} silent within {DETECT_S} s of the SIGSTOP: {silent} s"
+    return silent
+
+
+def assert_lease_detected_and_replaced(h: Hang) -> tuple[float, float, float, float]:
+    """marble up said the silence within the bound, saw the token go with the lease, killed the child a grace
+    later, and its replacement is back."""
+    silent = assert_silence_said(h)
     seen = h.said(f"{h.victim} lost its liveliness token but still runs")
-    assert seen is not None and seen <= DETECT_S, \
-        f"marble up saw {h.victim}'s lease expire within {DETECT_S} s of the SIGSTOP: {seen} s"
+    assert seen is not None and 0.7 * LEASE_S <= seen <= LEASE_S + 0.5, \
+        f"marble up saw {h.victim}'s lease ({LEASE_S} s) expire: {seen} s after the SIGSTOP"
     killed = h.said(f"{h.victim} lost its liveliness token {GRACE_S:g} s ago but still runs: hung; killing it")
     assert killed is not None and seen + GRACE_S <= killed + 0.05 <= seen + GRACE_S + 0.5, \
         f"killed {GRACE_S} s after it was seen gone: seen {seen} s, killed {killed} s"
     back = h.said(f"{h.victim} is back")
     assert back is not None and not h.resumed, f"{h.victim} was replaced, not resumed"
     assert h.report["restarts_by_service"] == {h.victim: 1}, f"only {h.victim} restarted, once"
-    return seen, killed, back
+    assert h.said(f"{h.victim} speaks again") is not None, "and its replacement is heard again"
+    return silent, seen, killed, back
 
 
 @pytest.mark.parametrize("axis", [0, 1, 2])
@@ -172,20 +184,20 @@ def test_a_hung_axis_worker_is_braked_by_the_plant_at_once_stopped_safely_and_re
     assert braked_s <= DETECT_S, f"the plant's deadline monitor braked the silent axis within {DETECT_S} s: {braked_s}"
     safe = h.said("safe stop")
     assert safe is not None and safe <= DETECT_S, f"the supervisor stopped safely within {DETECT_S} s: {safe}"
-    seen, killed, back = assert_lease_detected_and_replaced(h)
+    silent, seen, killed, back = assert_lease_detected_and_replaced(h)
     killed_report = next(r for r in h.deadline.messages() if r.stamp_s > h.w_stop + killed)
     down = killed_report.missing[axis] - before.missing[axis]
     assert down > 0.8 * killed * h.rate_hz, f"the plant went on stepping without axis{axis} ({down} periods missed)"
     assert killed_report.brake[axis] - before.brake[axis] >= down - 10, "and braked it from the second one on"
     moving = h.first_state(back, lambda s: s.cmd_seq >= 0 and speed(s.v) > MOVING_MPS)
-    measured(h, braked_s=braked_s, safe_stop_s=safe, lease_seen_s=seen, killed_s=killed, back_s=back,
+    measured(h, braked_s=braked_s, safe_stop_s=safe, silent_s=silent, lease_seen_s=seen, killed_s=killed, back_s=back,
              resuming_s=h.said("resuming"), moving_s=moving)
     assert_arm_safe(h)
 
 
 def test_a_hung_plant_freezes_the_arm_is_seen_by_its_lease_and_replaced(tmp_path, rt_rate):
     h = hang(tmp_path, rt_rate, "plant")
-    seen, killed, back = assert_lease_detected_and_replaced(h)
+    silent, seen, killed, back = assert_lease_detected_and_replaced(h)
     frozen = [s for s in h.states.messages() if h.w_stop + 0.05 < s.stamp_s < h.w_stop + killed]
     assert not frozen, "a stopped plant publishes nothing: the (simulated) arm does not move"
     new = h.first_state(0.0, lambda s: s.t_s < 1.0)  # the old plant had run for longer
@@ -193,7 +205,8 @@ def test_a_hung_plant_freezes_the_arm_is_seen_by_its_lease_and_replaced(tmp_path
     assert new is not None and commanded is not None and commanded - back < 2.0, \
         f"the new plant (from t = 0) is commanded at once: its first state {new} s, commanded {commanded} s"
     moving = h.first_state(back, lambda s: s.cmd_seq >= 0 and speed(s.v) > MOVING_MPS)
-    measured(h, lease_seen_s=seen, killed_s=killed, back_s=back, first_state_s=new, commanded_s=commanded,
+    measured(h, silent_s=silent, lease_seen_s=seen, killed_s=killed, back_s=back, first_state_s=new,
+             commanded_s=commanded,
              moving_s=moving)
     assert_arm_safe(h)
 
@@ -215,19 +228,20 @@ def assert_loop_went_on(h: Hang, what: str) -> int:
 def test_a_hung_perception_or_dashboard_is_seen_by_its_lease_and_replaced_while_the_loop_goes_on(
         tmp_path, rt_rate, victim, extra):
     h = hang(tmp_path, rt_rate, victim, *extra)
-    seen, killed, back = assert_lease_detected_and_replaced(h)
+    silent, seen, killed, back = assert_lease_detected_and_replaced(h)
     braked = assert_loop_went_on(h, f"the loop kept its period while {victim} hung")
     assert h.in_force(0.5, STOP_S) > 0.9, "the supervisor's commands stayed in force through the hang"
     fresh = h.invaders.first_stamped_after(h.w_stop + back) if victim == "perception" else None
     assert victim != "perception" or fresh is not None, "the new perception publishes invaders"
     moving = h.first_state(back, lambda s: s.cmd_seq >= 0 and speed(s.v) > MOVING_MPS)
-    measured(h, lease_seen_s=seen, killed_s=killed, back_s=back, braked_periods=float(braked),
+    measured(h, silent_s=silent, lease_seen_s=seen, killed_s=killed, back_s=back, braked_periods=float(braked),
              safe_stop_s=h.said("safe stop"), moving_s=moving)
     assert_arm_safe(h)
 
 
 def test_a_hung_router_stops_nothing_the_peers_carry_the_loop_and_it_resumes(tmp_path, rt_rate):
     h = hang(tmp_path, rt_rate, "router")
+    assert h.said("router silent for") is None, "the router sends no health: nobody awaits it"
     assert h.resumed and h.report["restarts"] == 0, "no token, no kill: the router resumes, nothing restarts"
     braked = assert_loop_went_on(h, "the peers' direct links carried the loop")
     assert h.in_force(0.5, STOP_S) > 0.9, "the supervisor's commands reached the axes through the hang"

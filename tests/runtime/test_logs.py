@@ -196,14 +196,15 @@ def clean_env(**more: str) -> dict[str, str]:
 
 
 def test_a_service_logs_timestamped_lines_on_stderr_and_keeps_stdout_for_its_ready_line():
-    with socket.socket() as taken:  # the router cannot listen there: it says so in a log line and exits 1
+    with socket.socket() as taken:  # the router cannot listen there: it says so in a log line and exits 2
         taken.bind(("127.0.0.1", 0))
         taken.listen()
         r = run_router(clean_env(MARBLE_LOG="DEBUG"), taken.getsockname()[1], 30.0)
-    assert r.returncode == 1, f"exit {r.returncode}: {r.stdout} {r.stderr}"
+    assert r.returncode == 2, f"exit {r.returncode}: {r.stdout} {r.stderr}"
     assert r.stdout == "", f"nothing but the ready line goes to stdout: {r.stdout!r}"
     lines = r.stderr.splitlines()
-    assert any(re.match(ISO + r" ERROR marble\.services\.router: router failed to start", ln) for ln in lines), lines
+    assert any(re.match(ISO + r" ERROR marble\.services\.router: cannot listen on tcp/127\.0\.0\.1:\d+: the port is "
+                        r"taken", ln) for ln in lines), lines
     assert all(re.match(ISO + r" [A-Z]+ \S+: ", ln) for ln in lines), f"every line is a timestamped event: {lines}"
 
 

@@ -48,7 +48,7 @@ from marble.messages.validate import Envelope, Rejected, check_impedance, check_
 from marble.robot import DEFAULT_MODEL
 from marble.robot.arm import speed_bound
 from marble.runtime.bus import Bus, Sample
-from marble.runtime.service import CommonConfig, ServiceShell, handle_stop_signals
+from marble.runtime.service import HEALTH_PERIOD_S, CommonConfig, ServiceShell, handle_stop_signals
 from marble.services.axis.envelope import Limiter
 from marble.services.axis.step import (
     FADE_MIN_STEP,
@@ -364,7 +364,7 @@ class AxisGroup:
         for shell in self.shells:
             shell.announce()
 
-    def run_until_stopped(self, health_period_s: float = 0.5) -> None:
+    def run_until_stopped(self, health_period_s: float = HEALTH_PERIOD_S) -> None:
         """Each axis's health on its own key until SIGINT/SIGTERM (or :attr:`stop`)."""
         with handle_stop_signals(self.stop):
             while not self.stop.is_set():

@@ -168,7 +168,7 @@ def main(config: DashboardConfig, bus: Bus | None = None) -> int:
             return "ok", where, figures
 
         try:
-            shell.run_until_stopped(status, health_period_s=0.5)
+            shell.run_until_stopped(status)
         finally:
             for s in subs:
                 s.close()

@@ -103,6 +103,7 @@ async def run(config: SupervisorConfig) -> dict[str, object]:
                         tg.create_task(progress(sup, stop))
                     tg.create_task(_end_watch(sup, children, stop))
                     tg.create_task(_task_loop(sup, stop))
+                    tg.create_task(_say_silences(sup, stop))
                     if not config.until_done and not sup.scenario.loop_targets:
                         tg.create_task(_say_done(sup, stop))
                     if config.spawn:
@@ -200,6 +201,13 @@ async def _watchdog(sup: Supervisor, children: Children, stop: asyncio.Event, gr
                     said.discard(name)
                     if running:
                         log.info("%s has its liveliness token again: not killed", name)
+
+
+async def _say_silences(sup: Supervisor, stop: asyncio.Event, period_s: float = 0.05) -> None:
+    """Each service that went silent, when it is seen (within ``period_s``), and each that speaks again."""
+    while not stop.is_set():
+        await asyncio.sleep(period_s)
+        sup.monitor.say_silences(time.monotonic())
 
 
 def _finishing(sup: Supervisor, child: Child) -> bool:

@@ -31,6 +31,10 @@ log = logging.getLogger(__name__)
 BOUND_TOLERANCE = 1.02  # discretisation (zero-order hold at the axis rate) and ~float noise
 BOUND_FLOOR_MPS = 1e-6  # a command issued at rest at its minimum has a bound of 0: integrator noise is no violation
 KEPT_VIOLATIONS = 5
+# A service that has sent no health message for this long is said silent (it sends one every HEALTH_PERIOD_S,
+# 0.1 s): hung, or starved of CPU. Saying is all: a kill waits for its lease (marble up's watchdog) or its
+# healthcheck (compose), which a machine busy for a moment does not trip (a 0.3 s lease did, beside a CPU hog).
+SILENT_S = 0.3
 
 
 class Monitor:
@@ -43,6 +47,7 @@ class Monitor:
         self._state_dec = HotDecoder(self.boundary, T.PlantState)
         self._inv_dec = Decoder(T.Invaders, lambda m: check_invaders(m, envelope, time.time()))
         self._dl_dec = Decoder(T.DeadlineReport)
+        self._health_dec = Decoder(T.Health)
         self.errors = ErrorTally(self.boundary, self.boundary.service)
         self._lock = threading.Lock()
         self.state: T.PlantState | None = None
@@ -50,6 +55,8 @@ class Monitor:
         self.deadline: T.DeadlineReport | None = None
         self.alive: dict[str, bool] = {}
         self.say_liveliness = False  # log each service's loss and return (compose mode: no watchdog says it)
+        self.spoke: dict[str, float] = {}  # service -> monotonic time of its last health message (not stopping)
+        self.silent: dict[str, float] = {}  # services said silent -> monotonic time of their last health message
         self.states = 0
         self.state_at = -1e9  # monotonic time the last state came
         self.max_speed = 0.0
@@ -143,6 +150,31 @@ class Monitor:
 
     def on_error(self, sample: Sample) -> None:
         self.errors.on_sample(sample.key, sample.payload, sample.encoding)
+
+    def on_health(self, sample: Sample) -> None:
+        """Another service's health message: the time it last spoke (one that says it is stopping is not awaited)."""
+        name = sample.key.rsplit("/", 1)[-1]
+        if name == self.boundary.service:
+            return
+        h = self.boundary.decode(self._health_dec, sample.key, sample.payload, sample.encoding)
+        if h is None:
+            return
+        if h.status == "stopping":
+            self.spoke.pop(name, None)
+            self.silent.pop(name, None)
+        else:
+            self.spoke[name] = time.monotonic()
+
+    def say_silences(self, now: float, silent_s: float = SILENT_S) -> None:
+        """Say each service that went silent (no health message for ``silent_s``) and each that speaks again."""
+        for name, t in list(self.spoke.items()):
+            quiet = now - t
+            if quiet > silent_s and name not in self.silent:
+                self.silent[name] = t
+                log.warning("%s silent for %.2f s: no health message (it sends one every 0.1 s): hung, or starved "
+                            "of CPU", name, quiet)
+            elif quiet <= silent_s and name in self.silent:
+                log.info("%s speaks again, after %.2f s of silence", name, t - self.silent.pop(name, t))
 
     def on_liveliness(self, key: str, alive: bool) -> None:
         name = key.rsplit("/", 1)[-1]

@@ -115,6 +115,7 @@ class Supervisor:
             bus.subscribe(keys.deadline(robot), self.monitor.on_deadline),
             bus.subscribe(keys.error(robot), self.monitor.on_error),
             bus.watch_liveliness(keys.alive(robot, "*"), self.monitor.on_liveliness),
+            bus.subscribe(keys.health(robot, "*"), self.monitor.on_health),
         ]
         self._task_decoder = Decoder(
             T.TaskCommand, lambda t: check_task(t, config.envelope, time.time(), config.policy.kin)
