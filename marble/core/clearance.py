@@ -155,6 +155,32 @@ def segments_clearance(segments: np.ndarray, radii: np.ndarray, centres: np.ndar
     return float(dist.min())
 
 
+Point = Sequence[float]
+
+
+def links_clearance(segments: Sequence[tuple[Point, Point]], radii: Sequence[float], inv: InvaderSet,
+                    dt_s: float = 0.0) -> float:
+    """:func:`segments_clearance` in plain floats, of the invaders moved on by their velocity for ``dt_s``: the
+    supervisor's monitor takes it for every observed state, where a few links and a few invaders cost numpy ~8x
+    more than the arithmetic (its small-array overhead). Equal to it within rounding (tests/core/test_clearance.py)."""
+    best = math.inf
+    sqrt = math.sqrt
+    for i in inv.invaders:
+        (px, py, pz), (vx, vy, vz), ri = i.position, i.velocity, i.radius
+        cx, cy, cz = px + vx * dt_s, py + vy * dt_s, pz + vz * dt_s
+        for ((ax, ay, az), (bx, by, bz)), rl in zip(segments, radii, strict=True):
+            abx, aby, abz = bx - ax, by - ay, bz - az
+            acx, acy, acz = cx - ax, cy - ay, cz - az
+            l2 = abx * abx + aby * aby + abz * abz
+            t = (acx * abx + acy * aby + acz * abz) / l2 if l2 > 0.0 else 0.0
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+            dx, dy, dz = acx - t * abx, acy - t * aby, acz - t * abz
+            d = sqrt(dx * dx + dy * dy + dz * dz) - rl - ri
+            if d < best:
+                best = d
+    return best
+
+
 def invader_arrays(inv: InvaderSet, dt_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """The invaders' centres (moved on by their velocity for ``dt_s``), (m, 3), and radii (m,)."""
     c = np.array([[p + v * dt_s for p, v in zip(i.position, i.velocity, strict=True)] for i in inv.invaders])
@@ -173,17 +199,17 @@ class LinkCollisionCount:
         self.collisions = 0
         self._inside = False
 
-    def observe(self, t_s: float, segments: Callable[[], np.ndarray], radii: np.ndarray,
+    def observe(self, t_s: float, segments: Callable[[], Sequence[tuple[Point, Point]]], radii: Sequence[float],
                 inv: InvaderSet | None) -> float | None:
-        """Take the links of one state at time ``t_s`` (``segments()``: (k, 2, 3), computed only when invaders say
-        something about the state); their clearance (None when none does: none yet, or of another plant's clock, as
-        :func:`state_clearance`)."""
+        """Take the links of one state at time ``t_s`` (``segments()``: the k links' ends, computed only when
+        invaders say something about the state); their clearance (None when none does: none yet, or of another
+        plant's clock, as :func:`state_clearance`)."""
         if inv is None or not inv.invaders:
             return None
         lead = inv.t_s - t_s
         if lead > OTHER_CLOCK_S:
             return None
-        c = segments_clearance(segments(), radii, *invader_arrays(inv, max(0.0, -lead)))
+        c = links_clearance(segments(), radii, inv, max(0.0, -lead))
         self.min_clearance = min(self.min_clearance, c)
         hit = c < 0.0
         if hit and not self._inside:

@@ -78,6 +78,10 @@ class ArmModel(Protocol):
         :meth:`link_radii` (:mod:`marble.robot.links`)."""
         ...
 
+    def link_segment_pairs(self, q: Joints) -> list[tuple[Sequence[float], Sequence[float]]]:
+        """:meth:`link_segments` as plain (start, end) pairs: the monitor's per-state clearance, without numpy."""
+        ...
+
     def link_radii(self) -> np.ndarray:
         """(k,) the links' radii (m)."""
         ...
@@ -177,6 +181,9 @@ class RRPArm:
 
     def link_segments(self, q: Joints) -> np.ndarray:
         return self._links.segments(np.array(self._chain(q)[0]))
+
+    def link_segment_pairs(self, q: Joints) -> list[tuple[Sequence[float], Sequence[float]]]:
+        return self._links.segment_pairs(self._chain(q)[0])
 
     def link_radii(self) -> np.ndarray:
         return self._links.radii_m
@@ -298,6 +305,10 @@ class ChainArm:
     def link_segments(self, q: Joints) -> np.ndarray:
         points, _ = self.robot.origin_points(np.asarray(q, dtype=float))
         return links.robot_links(self.robot).segments(np.array(points))
+
+    def link_segment_pairs(self, q: Joints) -> list[tuple[Sequence[float], Sequence[float]]]:
+        points, _ = self.robot.origin_points(np.asarray(q, dtype=float))
+        return links.robot_links(self.robot).segment_pairs(points)
 
     def link_radii(self) -> np.ndarray:
         return links.robot_links(self.robot).radii_m

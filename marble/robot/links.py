@@ -82,6 +82,10 @@ class Links:
         idx = np.array([lk.start for lk in self.links])
         return np.stack((points[idx], points[idx + 1]), axis=1)
 
+    def segment_pairs(self, points: Sequence[Sequence[float]]) -> list[tuple[Sequence[float], Sequence[float]]]:
+        """:meth:`segments` as plain (start, end) pairs of the chain's points (plain floats in, plain out)."""
+        return [(points[start], points[start + 1]) for start, _, _, _ in self.table]
+
 
 def chain_links(lengths: Sequence[float], prismatic: Sequence[bool], radius_m: float) -> Links:
     """The links of a chain whose point ``j + 1`` sits ``lengths[j]`` from point ``j`` (0 for coincident joint

@@ -130,3 +130,23 @@ def test_a_link_entering_an_invader_is_one_collision_however_long_it_stays():
     assert count.collisions == 2, "in at 1.1 s (and still at 1.2 s), out at 1.3 s, in again at 1.4 s"
     assert abs(count.min_clearance - (-0.15)) < 1e-12, "the link's axis through the invader's centre"
     assert count.observe(0.0, lambda: seg, radii, inv) is None, "invaders of another plant's clock say nothing"
+
+
+def test_the_monitors_plain_float_links_clearance_equals_the_numpy_one_for_moving_invaders():
+    from marble.core.clearance import invader_arrays, links_clearance, segments_clearance
+    from marble.messages import types as T
+
+    rng = np.random.default_rng(7)
+    for k, m in ((1, 1), (2, 3), (3, 3), (7, 5)):
+        seg = rng.uniform(-1, 1, (k, 2, 3))
+        seg[0, 1] = seg[0, 0]  # a point link among them
+        radii = rng.uniform(0.02, 0.08, k)
+        inv = T.Invaders(seq=1, stamp_s=0.0, t_s=0.0, invaders=[
+            T.Invader(id=j, position=tuple(rng.uniform(-1, 1, 3)), velocity=tuple(rng.uniform(-0.5, 0.5, 3)),
+                      radius=float(rng.uniform(0.02, 0.2))) for j in range(m)])
+        for dt in (0.0, 0.3):
+            want = segments_clearance(seg, radii, *invader_arrays(inv, dt))
+            got = links_clearance([(tuple(a), tuple(b)) for a, b in seg.tolist()], radii.tolist(), inv, dt)
+            assert abs(got - want) < 1e-12, (k, m, dt, got, want)
+    assert links_clearance([((0.0, 0.0, 0.0), (1.0, 0.0, 0.0))], [0.1],
+                           T.Invaders(seq=1, stamp_s=0.0, t_s=0.0, invaders=[])) == math.inf

@@ -126,3 +126,15 @@ def test_an_invader_at_the_elbow_pushes_the_elbow_away():
         d0, d1 = np.linalg.norm(elbow - c), np.linalg.norm(r.joint_origins(q1)[4] - c)
         assert d1 > d0, f"the elbow moves away from the invader ({d0:.6f} -> {d1:.6f} m after {dt} s)"
     assert float(tau @ qdd) > 0.0, "the hill does positive work: the links' potential falls"
+
+
+@pytest.mark.parametrize("model", ["rrp", "panda", "ur5"])
+def test_the_plain_segment_pairs_are_the_link_segments(model):
+    arm = arm_model(model)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q = rng.uniform(-1.0, 1.0, arm.n).tolist()
+        if model == "rrp":
+            q[2] = 0.6  # the boom's length, within its stroke
+        pairs = arm.link_segment_pairs(q)
+        assert np.allclose(np.array(pairs, dtype=float), arm.link_segments(q), atol=1e-12)

@@ -42,7 +42,7 @@ class Monitor:
                  on_state: Callable[[], None] | None = None, arm: ArmModel | None = None) -> None:
         self._on_state = on_state
         self.arm = arm if arm is not None else arm_model("rrp")  # the links' clearance needs the robot's model
-        self._link_radii = self.arm.link_radii()
+        self._link_radii = self.arm.link_radii().tolist()  # plain floats: core.clearance.links_clearance
         self.boundary = boundary if boundary is not None else Boundary("supervisor")
         self._state_dec = HotDecoder(self.boundary, T.PlantState)
         self._inv_dec = Decoder(T.Invaders, lambda m: check_invaders(m, envelope, time.time()))
@@ -134,7 +134,7 @@ class Monitor:
         self.clearance.observe(st, self.invaders)
         if len(st.q) == self.arm.n:
             q = st.q
-            self.links.observe(st.t_s, lambda: self.arm.link_segments(q), self._link_radii, self.invaders)
+            self.links.observe(st.t_s, lambda: self.arm.link_segment_pairs(q), self._link_radii, self.invaders)
         if self._on_state is not None:
             self._on_state()
 
