@@ -1,18 +1,22 @@
 #!/usr/bin/env bash
-# CI step "docker-compose up, for real": build the image and run the whole system with docker-compose on an
+# CI step "docker-compose up, for real": build the images and run the whole system with docker-compose on an
 # isolated engine, as a user would on a fresh host, and check from the host that the control loop runs.
 #
 #   .ci/docker-check.sh
 #
 # Stages: refuse unless every service uses network_mode: host (and builds use network: host); start an isolated
-# dockerd in a temp dir (../shared/ci); build the stand-in python:3.11-slim; docker-compose build; up -d; wait for
-# every healthcheck; `marble status` over zenoh shows the cycles advancing, every service alive and zero
+# dockerd in a temp dir (../shared/ci); build the stand-in python:3.11-slim; docker-compose build: one image per
+# role (deploy/Dockerfile), each one's size printed, and no dangling image left; each image holds its services'
+# packages and not the others' heavy ones; up -d; wait for every healthcheck; `marble status` over zenoh shows the cycles advancing, every service alive and zero
 # collisions; SIGKILL one axis worker's process and see compose restart its container while the plant's deadline
 # fallback brakes that axis and the loop keeps advancing; what the healthchecks cost the loop (braked periods as
 # deployed and with one more check a second in every container, interleaved); SIGSTOP each service's process for
 # 5 s (its healthcheck ends it, the restart policy restarts it; or it resumes at SIGCONT), docker pause an axis,
 # docker kill the plant and the router (manual stops: docker-compose up -d brings them back), each timed and
-# printed as a row of the faults table; down; stop the engine. The engine is ALWAYS stopped
+# printed as a row of the faults table; a second robot (right, its own project and dashboard ports, no router of
+# its own) up beside arm1 on arm1's router, both loops advancing, then its down leaves arm1 running; a third
+# project's router, its port taken, says so, exits 0 and is not restarted; down; stop the engine. The engine is
+# ALWAYS stopped
 # and its directory removed (trap EXIT), on failure too. Prints the time of each stage.
 #
 # Environment: MARBLE_ROUTER_PORT (default 17447, so it never meets a router on the usual 7447; the next free
@@ -34,7 +38,9 @@ MARBLE="$ROOT/.venv/bin/marble"
 [ -x "$MARBLE" ] || { echo "docker-check: $MARBLE missing: run scripts/setup first" >&2; exit 1; }
 
 export COMPOSE_PROJECT_NAME=${COMPOSE_PROJECT_NAME:-marble-ci}
-export MARBLE_IMAGE=${MARBLE_IMAGE:-marble:ci}
+export MARBLE_IMAGE_TAG=${MARBLE_IMAGE_TAG:-ci}
+ROLES=(core plant dashboard ros2)  # the images: marble-<role>:$MARBLE_IMAGE_TAG (deploy/Dockerfile's MARBLE_ROLE)
+RIGHT_PROJECT=$COMPOSE_PROJECT_NAME-right TAKEN_PROJECT=$COMPOSE_PROJECT_NAME-taken
 export MARBLE_ROBOT=${MARBLE_ROBOT:-arm1}
 export MARBLE_ROUTER_HOST=127.0.0.1 MARBLE_ROUTER_BIND=127.0.0.1 MARBLE_LISTEN=tcp/127.0.0.1:0
 export MARBLE_LOWLATENCY=${MARBLE_LOWLATENCY:-false}
@@ -54,7 +60,7 @@ stage() { STAGE=$1; STAGE_T0=$(date +%s.%N); echo; echo "--- docker-check: $1"; 
 elapsed() { awk -v a="$1" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f", b - a }'; }
 stage_done() { local t; t=$(elapsed "$STAGE_T0"); TIMINGS+=("$(printf '  %-44s %7s s' "$STAGE" "$t")"); echo "    done in $t s"; STAGE=""; }
 
-WORK="" WORK_IS_TEMP=0 ENGINE=0 COMPOSE_UP=0
+WORK="" WORK_IS_TEMP=0 ENGINE=0 COMPOSE_UP=0 OTHERS_UP=0
 cleanup() {
   local rc=$?
   set +e
@@ -65,6 +71,17 @@ cleanup() {
       echo "--- last log lines of every service"
       docker-compose logs --no-color --tail 15 2>&1 | tail -150
     fi
+    if [ "$OTHERS_UP" = 1 ]; then
+      for p in "$RIGHT_PROJECT" "$TAKEN_PROJECT"; do
+        echo "--- last log lines of project $p"
+        COMPOSE_PROJECT_NAME=$p docker-compose logs --no-color --tail 10 2>&1 | tail -80
+      done
+    fi
+  fi
+  if [ "$OTHERS_UP" = 1 ]; then
+    for p in "$RIGHT_PROJECT" "$TAKEN_PROJECT"; do
+      COMPOSE_PROJECT_NAME=$p docker-compose down --timeout 5 2>&1 | grep -v -e '^Stopping' -e '^Removing'
+    done
   fi
   if [ "$COMPOSE_UP" = 1 ]; then
     docker-compose down --timeout 5 --remove-orphans 2>&1 | grep -v -e '^Stopping' -e '^Removing'
@@ -207,10 +224,64 @@ stage "base image python:3.11-slim (stand-in)"
 "$SHARED_CI/base-image.sh" python:3.11-slim
 stage_done
 
-stage "docker-compose build"
-docker-compose build --quiet "${SERVICES[@]}"
-docker image inspect "$MARBLE_IMAGE" >/dev/null
-echo "docker-check: image $MARBLE_IMAGE, $(docker image inspect -f '{{.Size}}' "$MARBLE_IMAGE" | awk '{printf "%.0f MB", $1 / 1e6}')"
+stage "docker-compose build (one image per role)"
+# A kept MARBLE_DOCKER_DIR holds the images of an earlier run: dangling ones are removed first, and the ones this
+# build replaces lose their tag (dangling then, and removed); any other dangling image is a build stage left
+# behind, a failure. One service per role is built (the others run the same image): building the core image once
+# per service would also supersede it within the run if a source file changed meanwhile (a shared tree).
+BEFORE_DANGLING=$(docker images -q --no-trunc -f dangling=true)
+if [ -n "$BEFORE_DANGLING" ]; then
+  echo "docker-check: removing $(echo "$BEFORE_DANGLING" | wc -l) dangling images of an earlier run"
+  echo "$BEFORE_DANGLING" | xargs docker rmi >/dev/null
+fi
+OLD_IMAGES=$(for r in "${ROLES[@]}"; do docker images -q --no-trunc "marble-$r:$MARBLE_IMAGE_TAG"; done | sort -u)
+docker-compose build --quiet router plant "${SERVICES[@]:7}"  # core, plant, and the dashboard once it exists
+docker-compose --profile ros2 build --quiet ros2-bridge  # not run here (no ROS 2 machine), but built and checked
+SUPERSEDED=() LEFT_DANGLING=()
+while read -r id; do
+  [ -n "$id" ] || continue
+  if grep -qxF "$id" <<<"$OLD_IMAGES"; then SUPERSEDED+=("$id"); else LEFT_DANGLING+=("$id"); fi
+done < <(docker images -q --no-trunc -f dangling=true)
+if [ ${#SUPERSEDED[@]} -gt 0 ]; then
+  echo "docker-check: removing ${#SUPERSEDED[@]} images of an earlier run that this build replaced"
+  docker rmi "${SUPERSEDED[@]}" >/dev/null
+fi
+for r in "${ROLES[@]}"; do
+  label=$(docker image inspect -f '{{index .Config.Labels "org.marble.role"}}' "marble-$r:$MARBLE_IMAGE_TAG")
+  [ "$label" = "$r" ] || { echo "docker-check: marble-$r:$MARBLE_IMAGE_TAG is labelled role '$label'" >&2; exit 1; }
+done
+echo "docker-check: images (docker image ls; shared layers stored once):"
+docker image ls --format '{{.Repository}}:{{.Tag}}  {{.Size}}  ({{.ID}})' | grep -E "^marble-[a-z0-9]+:$MARBLE_IMAGE_TAG " \
+  | sed 's/^/  /'
+echo "docker-check: all images on the engine together: $(docker system df --format '{{.Type}} {{.Size}}' | awk '$1 == "Images" {print $2}')" \
+  "(the python:3.11-slim stand-in included)"
+if [ ${#LEFT_DANGLING[@]} -gt 0 ]; then
+  echo "docker-check: the build left ${#LEFT_DANGLING[@]} dangling images (docker images -f dangling=true):" >&2
+  docker images -f dangling=true >&2
+  exit 1
+fi
+echo "docker-check: no dangling image (docker images -f dangling=true is empty)"
+stage_done
+
+# Each image, run as compose runs it: what its services import is there, the others' heavy packages are not
+# (tests/test_image_roles.py checks the same in the source tree), and its CMD (marble --help) runs.
+stage "each image holds its services' packages, and not the heavy ones it does not need"
+image_check() {  # image_check ROLE 'import ...' 'absent packages'
+  local img="marble-$1:$MARBLE_IMAGE_TAG"
+  docker run --rm --network host "$img" python -c "
+import importlib.util, sys
+$2
+present = [m for m in '$3'.split() if importlib.util.find_spec(m) is not None]
+sys.exit(f'$img has {present}') if present else print('docker-check: $img: imports its services; lacks $3')"
+  docker run --rm --network host "$img" >/dev/null || { echo "docker-check: $img: marble --help failed" >&2; exit 1; }
+}
+image_check core "import zenoh, marble.services.axis, marble.services.router, marble.services.supervisor, marble.services.perception
+from marble.robot import load; load('panda')" "exudyn rerun pyarrow matplotlib PIL rosbags mcap"
+image_check plant "import exudyn, marble.services.plant.service
+from marble.robot import load; load('ur5')" "rerun pyarrow matplotlib rosbags mcap"
+image_check dashboard "import rerun, marble.services.dashboard.recorder" "exudyn matplotlib rosbags mcap"
+image_check ros2 "import marble.services.ros2, marble.ros2.bridge
+from rosbags.typesys import Stores, get_typestore; get_typestore(Stores.ROS2_HUMBLE)" "exudyn rerun pyarrow matplotlib mcap"
 stage_done
 
 # --- run -----------------------------------------------------------------------------------------------------
@@ -222,8 +293,12 @@ stage_done
 # Container ids, looked up once by compose's labels (a restart keeps the id); one `docker inspect` per poll:
 # docker-compose itself costs ~0.5 s of CPU per call, which a polling loop would take from the control loop.
 declare -A CID=()
-while read -r service id; do CID[$service]=$id; done < <(docker ps -a --no-trunc \
-  --filter "label=com.docker.compose.project=$COMPOSE_PROJECT_NAME" --format '{{.Label "com.docker.compose.service"}} {{.ID}}')
+load_cids() {  # load_cids PROJECT [PREFIX]: CID[PREFIX<service>] for each container of that compose project
+  local service id
+  while read -r service id; do CID[${2:-}$service]=$id; done < <(docker ps -a --no-trunc \
+    --filter "label=com.docker.compose.project=$1" --format '{{.Label "com.docker.compose.service"}} {{.ID}}')
+}
+load_cids "$COMPOSE_PROJECT_NAME"
 for s in "${SERVICES[@]}"; do [ -n "${CID[$s]:-}" ] || { echo "docker-check: no container for $s" >&2; exit 1; }; done
 cid() { echo "${CID[$1]}"; }
 health_of() { docker inspect -f '{{.State.Status}}/{{if .State.Health}}{{.State.Health.Status}}{{else}}none{{end}}' "$@"; }
@@ -267,8 +342,8 @@ stage_done
 
 # `marble status` from the host, as a zenoh client of the compose router.
 LL=(); case "${MARBLE_LOWLATENCY,,}" in 1|true|yes|on) LL=(--lowlatency) ;; esac
-status() {  # status OUTFILE: 2 s of liveliness, health and deadline reports
-  "$MARBLE" status --json --robot "$MARBLE_ROBOT" --connect "$ROUTER" --wait 2 "${LL[@]}" >"$1" || true
+status() {  # status OUTFILE [ROBOT]: 2 s of liveliness, health and deadline reports
+  "$MARBLE" status --json --robot "${2:-$MARBLE_ROBOT}" --connect "$ROUTER" --wait 2 "${LL[@]}" >"$1" || true
 }
 # check_loop PHASE NOW.json [BEFORE.json]: every service alive on the bus, zero collisions, and the cycles
 # advancing (since BEFORE, taken a few seconds earlier: a busy machine can stall the plant for a moment);
@@ -524,11 +599,107 @@ PY
   stage_done
 done
 
+# --- two robots under compose (docs/deploy.md, "Two robots under compose") ---------------------------------------
+# The second robot is the same compose file as another project (-p right) with its own robot name and dashboard
+# ports, and without a router: --no-deps keeps compose from starting the router its services depend on, and they
+# connect to the one on MARBLE_ROUTER_PORT, arm1's.
+ROBOT_ROWS=()
+RIGHT_SERVICES=("${SERVICES[@]:1}")  # every service but the router
+RIGHT_WEB=$(free_port $((MARBLE_DASHBOARD_WEB_PORT + 1)))
+RIGHT_GRPC=$(free_port $((MARBLE_DASHBOARD_GRPC_PORT + 1)))
+right() {
+  COMPOSE_PROJECT_NAME=$RIGHT_PROJECT MARBLE_ROBOT=right MARBLE_DASHBOARD_WEB_PORT=$RIGHT_WEB \
+    MARBLE_DASHBOARD_GRPC_PORT=$RIGHT_GRPC docker-compose "$@"
+}
+restarts_all() { local s; for s in "$@"; do restarts_of "$s"; done | tr '\n' ' '; }
+stage "second robot: right (project $RIGHT_PROJECT, no router) up beside arm1 on arm1's router"
+ARM1_RESTARTS=$(restarts_all "${SERVICES[@]}")
+status "$WORK/r_a0.json"; TA0=$(date +%s.%N)
+T0=$(date +%s.%N)
+OTHERS_UP=1
+right up -d --no-build --no-deps "${RIGHT_SERVICES[@]}"
+T_UP=$(elapsed "$T0")
+load_cids "$RIGHT_PROJECT" right/
+for s in "${RIGHT_SERVICES[@]}"; do [ -n "${CID[right/$s]:-}" ] || { echo "docker-check: no container for right's $s" >&2; exit 1; }; done
+[ -z "${CID[right/router]:-}" ] || { echo "docker-check: project $RIGHT_PROJECT started a router of its own" >&2; exit 1; }
+echo "docker-check: right's ${#RIGHT_SERVICES[@]} containers created in $T_UP s (no router); dashboard ports $RIGHT_WEB/$RIGHT_GRPC"
+wait_healthy 150 "${RIGHT_SERVICES[@]/#/right/}"
+T_HEALTHY=$(elapsed "$T0")
+status "$WORK/r_b0.json" right; TB0=$(date +%s.%N)
+sleep 3
+status "$WORK/r_b1.json" right; TB1=$(date +%s.%N)
+check_loop right-running "$WORK/r_b1.json" "$WORK/r_b0.json"
+T_LOOPING=$(elapsed "$T0")
+status "$WORK/r_a1.json"; TA1=$(date +%s.%N)
+check_loop arm1-beside-right "$WORK/r_a1.json" "$WORK/r_a0.json"
+[ "$(restarts_all "${SERVICES[@]}")" = "$ARM1_RESTARTS" ] || { echo "docker-check: an arm1 container restarted meanwhile" >&2; exit 1; }
+# each robot's cycles between two reports against its rate over the wall time between them (arm1: from before
+# right's up -d to after its loop ran), and the share of those cycles that missed their deadline
+ROBOT_FIGS=$("$PY" - "$WORK/r_a0.json" "$WORK/r_a1.json" "$TA0" "$TA1" "$WORK/r_b0.json" "$WORK/r_b1.json" "$TB0" "$TB1" <<'PY'
+import json, sys
+def share(p0, p1, t0, t1):
+    x, y = (json.load(open(p))["deadline"] for p in (p0, p1))
+    n, wall = y["cycles"] - x["cycles"], float(t1) - float(t0)
+    return (f"{n} cycles in {wall:.1f} s wall ({100 * n / (y['rate_hz'] * wall):.0f} % of real time), missed "
+            f"{100 * (y['cycles_missed'] - x['cycles_missed']) / max(1, n):.0f} %")
+print(f"arm1 {share(*sys.argv[1:5])}; right {share(*sys.argv[5:9])}")
+PY
+)
+ROBOT_ROWS+=("$(printf '| right up beside arm1 (no router) | up -d %s s, all healthy %s s, loop seen advancing %s s | %s |' "$T_UP" "$T_HEALTHY" "$T_LOOPING" "$ROBOT_FIGS")")
+echo "docker-check: ${ROBOT_ROWS[-1]}"
+stage_done
+
+stage "down of right leaves arm1 running"
+T0=$(date +%s.%N)
+right down --timeout 10 2>&1 | grep -v -e '^Stopping' -e '^Removing' || true
+T_DOWN=$(elapsed "$T0")
+LEFT=$(docker ps -aq --filter "label=com.docker.compose.project=$RIGHT_PROJECT" | wc -l)
+[ "$LEFT" -eq 0 ] || { echo "docker-check: $LEFT containers of $RIGHT_PROJECT left after its down" >&2; exit 1; }
+mapfile -t STATES < <(for s in "${SERVICES[@]}"; do health_of "$(cid "$s")"; done)
+for i in "${!SERVICES[@]}"; do
+  [ "${STATES[i]}" = running/healthy ] || { echo "docker-check: arm1's ${SERVICES[i]} is ${STATES[i]} after right's down" >&2; exit 1; }
+done
+[ "$(restarts_all "${SERVICES[@]}")" = "$ARM1_RESTARTS" ] || { echo "docker-check: an arm1 container restarted" >&2; exit 1; }
+wait_loop arm1-after-right-down
+ROBOT_ROWS+=("$(printf '| down of right | %s s, %s containers left | arm1: every container running and healthy, none restarted, the loop advancing |' "$T_DOWN" "$LEFT")")
+echo "docker-check: ${ROBOT_ROWS[-1]}"
+stage_done
+
+# A second full project on the same router port: its router cannot listen, says so and exits 0 (--if-taken stop),
+# and restart: on-failure leaves it down. Only its router is started here: its other services would connect to the
+# router that holds the port (arm1's) and run as robot MARBLE_ROBOT beside it, which the stage above checks.
+stage "a project whose router port is taken: its router says so, exits 0 and stays down"
+T0=$(date +%s.%N)
+COMPOSE_PROJECT_NAME=$TAKEN_PROJECT MARBLE_ROBOT=taken docker-compose up -d --no-build router
+load_cids "$TAKEN_PROJECT" taken/
+TAKEN_CID=${CID[taken/router]:?no router container in $TAKEN_PROJECT}
+T_EXIT="-"
+for _ in $(seq 1 300); do
+  if [ "$(docker inspect -f '{{.State.Status}}' "$TAKEN_CID")" = exited ]; then T_EXIT=$(elapsed "$T0"); break; fi
+  sleep 0.2
+done
+[ "$T_EXIT" != "-" ] || { echo "docker-check: the router of $TAKEN_PROJECT did not exit within 60 s" >&2; exit 1; }
+sleep 10  # on-failure would restart a failure within 0.1-0.2 s
+read -r T_STATUS T_CODE T_RESTARTS < <(docker inspect -f '{{.State.Status}} {{.State.ExitCode}} {{.RestartCount}}' "$TAKEN_CID")
+SAID=$(docker logs "$TAKEN_CID" 2>&1 | grep -m 1 "the port is taken" || true)
+echo "docker-check: its router: $T_STATUS, exit code $T_CODE, RestartCount $T_RESTARTS, 10 s after it exited; it said: ${SAID:-nothing}"
+[ "$T_STATUS $T_CODE $T_RESTARTS" = "exited 0 0" ] || { echo "docker-check: the router of $TAKEN_PROJECT was restarted or failed" >&2; exit 1; }
+[ -n "$SAID" ] || { echo "docker-check: the router of $TAKEN_PROJECT did not say that its port is taken" >&2; exit 1; }
+[ "$(health_of "$(cid router)")" = running/healthy ] || { echo "docker-check: arm1's router is not healthy" >&2; exit 1; }
+wait_loop arm1-beside-taken-router
+COMPOSE_PROJECT_NAME=$TAKEN_PROJECT docker-compose down --timeout 5 2>&1 | grep -v -e '^Stopping' -e '^Removing' || true
+OTHERS_UP=0
+ROBOT_ROWS+=("$(printf '| router of a project whose port is taken | exited %s s after up -d, exit code %s | RestartCount %s 10 s later; arm1 looping |' "$T_EXIT" "$T_CODE" "$T_RESTARTS")")
+echo "docker-check: ${ROBOT_ROWS[-1]}"
+stage_done
+
 echo
 echo "docker-check healthcheck cost (15 s windows):"
 printf '%s\n' "${HC_ROWS[@]}"
 echo "docker-check faults table (seconds from the fault): | fault | supervisor saw it lost | what brought it back | supervisor saw it back | healthy and looping again |"
 printf '%s\n' "${FAULT_ROWS[@]}"
+echo "docker-check two robots under compose: | case | times | figures |"
+printf '%s\n' "${ROBOT_ROWS[@]}"
 
 stage "docker-compose down"
 DOWN_T0=$(date +%s.%N)

@@ -11,11 +11,12 @@
 # Real-time scheduling: deploy/compose.realtime.yml covers the plant and axis0..axis2 only.
 
 x-axis: &axis
-  image: ${MARBLE_IMAGE:-marble:latest}
+  image: marble-core:${MARBLE_IMAGE_TAG:-latest}
   build:
     context: .
     dockerfile: deploy/Dockerfile
     network: host
+    args: {MARBLE_ROLE: core}
   network_mode: host
   init: true
   restart: unless-stopped
@@ -60,22 +61,22 @@ services:
     <<: *axis
     command: ["python", "-m", "marble.services.axis", "--axis", "3"]
     environment: *axis-env
-    healthcheck: *health
+    healthcheck: {<<: *health, interval: "${MARBLE_HEALTH_INTERVAL:-11.1s}"}
 
   axis4:
     <<: *axis
     command: ["python", "-m", "marble.services.axis", "--axis", "4"]
     environment: *axis-env
-    healthcheck: *health
+    healthcheck: {<<: *health, interval: "${MARBLE_HEALTH_INTERVAL:-11.5s}"}
 
   axis5:
     <<: *axis
     command: ["python", "-m", "marble.services.axis", "--axis", "5"]
     environment: *axis-env
-    healthcheck: *health
+    healthcheck: {<<: *health, interval: "${MARBLE_HEALTH_INTERVAL:-11.9s}"}
 
   axis6:
     <<: *axis
     command: ["python", "-m", "marble.services.axis", "--axis", "6"]
     environment: *axis-env
-    healthcheck: *health
+    healthcheck: {<<: *health, interval: "${MARBLE_HEALTH_INTERVAL:-12.3s}"}

@@ -81,7 +81,19 @@ def test_an_added_axis_is_the_base_files_axis0_with_another_index(model):
         i = name.removeprefix("axis")
         expected = copy.deepcopy(svcs["axis0"])
         expected["command"] = [i if c == "0" else c for c in expected["command"]]
-        assert s == expected, f"{model}'s {name} differs from axis0 by more than its index"
+        s = copy.deepcopy(s)
+        intervals = (s["healthcheck"].pop("interval"), expected["healthcheck"].pop("interval"))
+        assert s == expected, f"{model}'s {name} differs from axis0 by more than its index and check interval"
+        assert name == "axis0" or intervals[0] != intervals[1], "each its own check interval (staggered)"
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_by_default_no_two_services_check_their_health_at_the_same_interval(model):
+    """Checks started together at one interval would fire together for ever (5 of 8 did, every ~11.5 s): each
+    service has its own default interval, so they drift apart; $MARBLE_HEALTH_INTERVAL sets one for all."""
+    intervals = [s["healthcheck"]["interval"] for s in services(model).values()]
+    assert len(set(intervals)) == len(intervals), intervals
+    assert all(i.startswith("${MARBLE_HEALTH_INTERVAL:-") for i in intervals), intervals
 
 
 def test_every_shipped_arm_but_the_base_files_has_an_override():
@@ -100,3 +112,37 @@ def test_docker_compose_merges_the_override_as_this_test_reads_it(model):
     assert {n: s["environment"]["MARBLE_MODEL"] for n, s in merged.items()} == dict.fromkeys(merged, model)
     ours = _axes(services(model))
     assert {n: s["command"] for n, s in _axes(merged).items()} == {n: s["command"] for n, s in ours.items()}
+    for n, s in merged.items():
+        assert s["image"].startswith(f"marble-{role_of(n)}:"), f"{n} runs {s['image']}"
+        assert s["build"]["args"] == {"MARBLE_ROLE": role_of(n)}, n
+
+
+# The image each service runs (deploy/Dockerfile's MARBLE_ROLE): what it imports and no more (tests/test_image_roles.py)
+ROLE_OF = {"router": "core", "perception": "core", "supervisor": "core", "plant": "plant", "dashboard": "dashboard",
+           "ros2-bridge": "ros2"}
+
+
+def role_of(service: str) -> str:
+    return "core" if service.startswith("axis") else ROLE_OF[service]
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_every_service_runs_the_image_of_its_role_built_for_that_role(model):
+    for name, s in services(model).items():
+        role = role_of(name)
+        assert s["image"] == f"marble-{role}:${{MARBLE_IMAGE_TAG:-latest}}", f"{name} runs {s['image']}, not {role}'s"
+        build = s["build"]
+        assert build["args"] == {"MARBLE_ROLE": role}, f"{name} builds {build.get('args')}, not the {role} role"
+        assert (build["context"], build["dockerfile"], build["network"]) == (".", "deploy/Dockerfile", "host"), name
+        assert (ROOT / "deploy" / "requirements" / f"{role}.lock").exists(), f"{role}: no lock"
+
+
+def test_the_router_says_a_taken_port_and_stays_down_the_others_come_back_unless_stopped():
+    """``--if-taken stop`` exits 0 on a taken port (another project's router holds it), which ``on-failure`` does not
+    restart; a crash or its healthcheck's SIGKILL is a failure, and is restarted."""
+    for name, s in services("rrp").items():
+        if name == "router":
+            assert s["restart"] == "on-failure"
+            assert s["command"][s["command"].index("--if-taken") + 1] == "stop"
+        else:
+            assert s["restart"] == "unless-stopped", name
