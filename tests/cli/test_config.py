@@ -226,7 +226,16 @@ def test_config_show_json_is_the_same_configuration(capsys):
     assert data["rate_hz"] == "auto" and data["duration_s"] is None
     assert data["bus"]["router"] == DEFAULT_ROUTER_ENDPOINT, "the endpoint marble up would use"
     assert msgspec.convert(data, MarbleConfig) == MarbleConfig(
-        rate_hz="auto", bus=BusTable(router=DEFAULT_ROUTER_ENDPOINT), dashboard=DashboardTable(enabled=False))
+        rate_hz="auto", bus=BusTable(router=DEFAULT_ROUTER_ENDPOINT), dashboard=DashboardTable(enabled=False),
+        log_dir="out/logs")
+
+
+def test_each_robot_gets_its_own_log_folder_by_default(capsys):
+    """Two robots side by side wrote their services' logs into one folder; the default robot keeps out/logs."""
+    assert cli.main(["config", "show", "--json", "--robot", "right", "--no-dashboard"]) == 0
+    assert json.loads(capsys.readouterr().out)["log_dir"] == "out/logs-right"
+    assert cli.main(["config", "show", "--json", "--robot", "right", "--log-dir", "/tmp/x", "--no-dashboard"]) == 0
+    assert json.loads(capsys.readouterr().out)["log_dir"] == "/tmp/x", "an explicit folder wins"
 
 
 def test_config_check_says_ok_for_a_good_file_and_exits_2_naming_the_line_of_a_bad_one(tmp_path, capsys):
@@ -267,7 +276,8 @@ def test_the_example_changes_nothing_marble_up_would_do_without_it():
 def test_the_schemas_defaults_are_marble_ups():
     default = effective(config_from_args(parse("up"), embedded=True), 1000.0)
     assert default == MarbleConfig(bus=BusTable(router=DEFAULT_ROUTER_ENDPOINT),
-                                   dashboard=DashboardTable(enabled=dashboard_available()))
+                                   dashboard=DashboardTable(enabled=dashboard_available()),
+                                   log_dir="out/logs")  # the file's default (unset): the default robot's folder
 
 
 def test_every_key_stands_for_an_option_of_marble_up():

@@ -8,6 +8,7 @@ import importlib.util
 import os
 from pathlib import Path
 
+from marble.messages import keys
 from marble.messages.validate import Envelope, parse_envelope
 from marble.robot import DEFAULT_MODEL, MODELS, describe
 from marble.runtime.config import DEFAULT_ROUTER_ENDPOINT, DEFAULT_TLS_ROUTER_ENDPOINT, BusConfig, not_listening
@@ -128,9 +129,10 @@ def add_supervisor_arguments(parser: argparse.ArgumentParser, *, embedded: bool)
         parser.add_argument(
             "--log-dir",
             type=Path,
-            default=Path("out/logs"),
+            default=None,
             metavar="DIR",
-            help="each service's output goes to DIR/<service>.log (default: %(default)s)",
+            help=f"each service's output goes to DIR/<service>.log (default: out/logs for the robot "
+            f"{keys.DEFAULT_ROBOT}, out/logs-<robot> for any other: robots side by side keep their logs apart)",
         )
         parser.add_argument("--pin-rt", default=os.environ.get("MARBLE_PIN_RT", ""), metavar="CPUS",
                             help="pin the plant and the axis workers to these CPUs, e.g. 1 (default: no pinning)")
@@ -191,6 +193,12 @@ def check_router_listening(endpoint: str, timeout_s: float = 2.0) -> None:
                          f"{endpoint}`), or drop --no-router to start one with this system")
 
 
+def default_log_dir(robot: str) -> Path:
+    """Where ``marble up`` writes its services' logs by default: ``out/logs``, or ``out/logs-<robot>`` for any
+    robot but the default one (two robots side by side wrote into one folder, each service's log twice)."""
+    return Path("out/logs") if robot == keys.DEFAULT_ROBOT else Path(f"out/logs-{robot}")
+
+
 def check_router_port_free(endpoint: str) -> None:
     """``marble up`` starts its own router at ``endpoint``: something that already listens there (another robot's
     ``marble up``, a router, a compose project) would make it fail; ValueError says so and what to do."""
@@ -233,7 +241,7 @@ def config_from_args(args: argparse.Namespace, *, embedded: bool) -> SupervisorC
         report_path=args.report,
         progress=not args.quiet,
         router_endpoint=router,
-        log_dir=getattr(args, "log_dir", None),
+        log_dir=default_log_dir(common.robot) if embedded and args.log_dir is None else getattr(args, "log_dir", None),
         dashboard=dashboard,
         tls_dir=tls_dir,
         rrd_path=getattr(args, "rrd", None),

@@ -86,7 +86,8 @@ class DashboardTable(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
 
 class MarbleConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     """A ``marble up`` run. A key left out keeps its default (or its ``$MARBLE_*`` variable); TOML has no null, so
-    an optional key (``duration_s``, ``report``, ``bus.router``, ``bus.tls_dir``) is unset by leaving it out.
+    an optional key (``duration_s``, ``log_dir``, ``report``, ``bus.router``, ``bus.tls_dir``) is unset by leaving it
+    out.
     New keys get defaults and go at the end."""
 
     robot: RobotName = DEFAULT_ROBOT
@@ -94,7 +95,7 @@ class MarbleConfig(msgspec.Struct, forbid_unknown_fields=True, frozen=True):
     clock: Clock = "realtime"
     rate_hz: Rate = 1000.0  # "auto": marble up measures the machine first (marble doctor) and picks
     duration_s: Seconds | None = None  # simulated seconds; None: until Ctrl-C
-    log_dir: PathText = "out/logs"
+    log_dir: PathText | None = None  # None: out/logs, or out/logs-<robot> for another robot than the default
     report: PathText | None = None
     model: ModelText = "rrp"  # the robot: a shipped model or a URDF file (marble up --model; checked when it starts)
     axes_per_worker: Annotated[int, msgspec.Meta(ge=1, le=16, description="a whole number of axes, 1 to 16")] = 1
