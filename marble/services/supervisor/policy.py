@@ -56,8 +56,17 @@ def _mat(a: np.ndarray) -> T.Mat3:
 
 
 def reach_damping(q: np.ndarray, p: PolicyParams, force_tol: float, position_tol: float) -> np.ndarray:
+    """The optimal damping of a reach (:func:`marble.core.impedance.optimal_impedance_tensor`, which tests keep as
+    its reference): one ``k = Ftol/Xtol`` on every eigen-axis of the end-point inertia, ``b_i = sqrt(2 k m_i)``,
+    so ``B = sqrt(2 k) Lambda^(1/2)``, from one eigendecomposition (the general tensor, per-axis tolerances and
+    checks, took ~8x as long, in every command)."""
+    if not all(math.isfinite(v) and v > 0.0 for v in (force_tol, position_tol)):
+        raise ValueError(f"tolerances must be finite numbers > 0, got {force_tol!r} N, {position_tol!r} m")
     lam = p.kin.end_point_inertia(q)
-    return impedance.optimal_impedance_tensor(lam, force_tol, position_tol).damping
+    masses, axes = np.linalg.eigh(0.5 * (lam + lam.T))
+    if not masses[0] > 0.0:
+        raise ValueError(f"inertia tensor must be positive definite, eigen-masses {masses}")
+    return (axes * np.sqrt(2.0 * force_tol / position_tol * masses)) @ axes.T
 
 
 def hill_height(available_j: float, radius_m: float, range_m: float, p: PolicyParams) -> float:
