@@ -259,6 +259,7 @@ def test_a_hung_supervisor_lets_its_commands_expire_the_axes_hold_and_it_resumes
     assert len(held) > 50 and all(s.cmd_seq == -1 for s in held), "held until the supervisor came back"
     assert max(speed(s.v) for s in held if s.stamp_s > h.w_stop + 2.0) < MOVING_MPS, "holding brings the arm to rest"
     assert h.resumed and h.report["restarts"] == 0, "marble up itself resumed, and killed no child for its pause"
+    assert h.said("silent for") is None, "its own pause is not the others' silence"
     commanded = h.first_state(STOP_S, lambda s: s.cmd_seq >= 0)
     moving = h.first_state(STOP_S, lambda s: s.cmd_seq >= 0 and speed(s.v) > MOVING_MPS)
     assert commanded is not None and commanded - STOP_S < 2.0, f"it commands again at once: {commanded} s"

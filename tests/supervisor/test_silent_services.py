@@ -54,3 +54,15 @@ def test_a_health_message_that_does_not_decode_is_reported_and_counts_for_nothin
     m = Monitor()
     m.on_health(Sample(keys.health(ROBOT, "axis0"), b"\x93garbage", "application/msgpack", None))
     assert m.boundary.rejected == 1 and not m.spoke
+
+
+def test_a_supervisor_that_was_stopped_itself_judges_the_others_only_from_when_it_resumed(caplog):
+    """SIGSTOPped for 5 s, it said every service silent for 5 s when it resumed: their messages were on the way."""
+    m = Monitor()
+    m.on_health(_health("plant"))
+    m.spoke["plant"] -= 5.0  # the last one it had before its own stop
+    now = time.monotonic()
+    m.say_silences(now, awake_since=now - 0.05)  # it has been awake again for 0.05 s
+    assert not caplog.records
+    m.say_silences(now + 0.3, awake_since=now - 0.05)  # and the plant still says nothing: now it is silent
+    assert caplog.records and caplog.records[0].getMessage().startswith("plant silent for 0.35 s")

@@ -36,6 +36,7 @@ from marble.services.supervisor.embedded import (
     service_children,
     summary_text,
 )
+from marble.services.supervisor.monitor import SILENT_S
 from marble.services.supervisor.supervisor import TASK_QUEUE, Supervisor, SupervisorConfig
 
 __all__ = ["TASK_QUEUE", "Supervisor", "SupervisorConfig", "child_bus_args", "main", "report", "router_child", "run",
@@ -204,10 +205,17 @@ async def _watchdog(sup: Supervisor, children: Children, stop: asyncio.Event, gr
 
 
 async def _say_silences(sup: Supervisor, stop: asyncio.Event, period_s: float = 0.05) -> None:
-    """Each service that went silent, when it is seen (within ``period_s``), and each that speaks again."""
+    """Each service that went silent, when it is seen (within ``period_s``), and each that speaks again. A gap in
+    this loop itself longer than the silence (the supervisor was stopped or starved) is its own: the others are
+    judged from its end (a supervisor SIGSTOPped for 5 s said every service silent for 5 s when it resumed)."""
+    last = awake = time.monotonic()
     while not stop.is_set():
         await asyncio.sleep(period_s)
-        sup.monitor.say_silences(time.monotonic())
+        now = time.monotonic()
+        if now - last > SILENT_S:
+            awake = now
+        last = now
+        sup.monitor.say_silences(now, awake_since=awake)
 
 
 def _finishing(sup: Supervisor, child: Child) -> bool:

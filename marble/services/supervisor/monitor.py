@@ -165,10 +165,12 @@ class Monitor:
         else:
             self.spoke[name] = time.monotonic()
 
-    def say_silences(self, now: float, silent_s: float = SILENT_S) -> None:
-        """Say each service that went silent (no health message for ``silent_s``) and each that speaks again."""
+    def say_silences(self, now: float, silent_s: float = SILENT_S, awake_since: float = -math.inf) -> None:
+        """Say each service that went silent (no health message for ``silent_s``) and each that speaks again.
+        ``awake_since``: when this supervisor itself last resumed from a stall (SIGSTOP, a starved process):
+        silence is judged only from then, as what the others sent meanwhile is still on its way in."""
         for name, t in list(self.spoke.items()):
-            quiet = now - t
+            quiet = now - max(t, awake_since)
             if quiet > silent_s and name not in self.silent:
                 self.silent[name] = t
                 log.warning("%s silent for %.2f s: no health message (it sends one every 0.1 s): hung, or starved "
