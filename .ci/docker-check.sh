@@ -599,6 +599,29 @@ PY
   stage_done
 done
 
+# `docker stop` is the same manual stop, SIGTERM first: the axis says it is stopping and exits 0; the plant brakes
+# its joint meanwhile, and `docker-compose up -d` brings it back.
+stage "docker stop axis1; docker-compose up -d brings it back"
+RESTARTS1=$(docker inspect -f '{{.RestartCount}}' "$(cid axis1)")
+T0=$(date +%s.%N)
+docker stop "$(cid axis1)" >/dev/null
+state=$(docker inspect -f '{{.State.Status}} {{.State.ExitCode}}' "$(cid axis1)")
+echo "docker-check: docker stop axis1 returned after $(elapsed "$T0") s; axis1 is $state (not restarted: a manual stop)"
+sleep 3
+state=$(docker inspect -f '{{.State.Status}} {{.State.ExitCode}} {{.RestartCount}}' "$(cid axis1)")
+if [ "$state" != "exited 0 $RESTARTS1" ]; then
+  echo "docker-check: 3 s after docker stop, axis1 is '$state', not 'exited 0 $RESTARTS1' (a clean exit, no restart)" >&2
+  exit 1
+fi
+T1=$(date +%s.%N)
+docker-compose up -d --no-build axis1 2>&1 | grep -v -e 'is up-to-date' -e '^Starting' || true
+wait_healthy 90 axis1 >/dev/null
+wait_loop "after-stop-axis1"
+FAULT_ROWS+=("$(printf '| docker stop axis1  | %5s | not restarted (manual stop); docker-compose up -d | %5s | %5s after up -d |' \
+  "$(said_after "$T0" "axis1 lost its liveliness")" "$(said_after "$T1" "axis1 is back")" "$(elapsed "$T1")")")
+echo "docker-check: ${FAULT_ROWS[-1]}"
+stage_done
+
 # --- two robots under compose (docs/deploy.md, "Two robots under compose") ---------------------------------------
 # The second robot is the same compose file as another project (-p right) with its own robot name and dashboard
 # ports, and without a router: --no-deps keeps compose from starting the router its services depend on, and they
