@@ -147,12 +147,15 @@ class Oracle:
             return "accept"
         # The arm's kinetic energy comes and goes within a fraction of a second (CI once had a command refused
         # from a fast state that the axis, from its newer, slower one, rightly accepted): a rejection the oracle
-        # is sure of comes from the field's potential alone, with the arm at rest, wherever it was of late.
+        # is sure of comes from the field's potential alone, with the arm at rest, wherever it was of late. And
+        # an axis takes a command over its own limit that lowers the bound in force (a stop is never refused;
+        # CI: speed_limit_mps 0 acknowledged): sure only where no bound in force can reach, twice the envelope's
+        # top speed (what is in force was accepted within it, and the arm's energy only falls).
         still = min(speed_bound(pf, s.q, (0.0, 0.0, 0.0), ARM, M_MIN) for s in self.states)
         try:
             check_speed_bound(cmd, still / 2.0, ENV)
         except Rejected:
-            return "reject"
+            return "reject" if still > 2.0 * ENV.max_speed_mps else "unsure"
         return "unsure"
 
 
