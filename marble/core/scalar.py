@@ -132,6 +132,26 @@ def kinetic_energy(q: Joints, qd: Joints, arm: ArmParams) -> float:
                   + (b[2] + sl[2]) * pd * pd + arm.slide_mass_kg * rd * rd)
 
 
+def end_point_eigen(q: Joints, arm: ArmParams) -> tuple[Vec, tuple[Vec, Vec, Vec]]:
+    """The end-point inertia's eigen-masses (kg) and eigen-axes (unit, world), in closed form: equals the
+    eigendecomposition of :func:`marble.core.arm.end_point_inertia`. ``M(q)`` is diagonal (:func:`kinetic_energy`
+    has no cross terms) and ``J``'s columns are orthogonal, ``(r cos phi e_theta, r e_phi, e_r)``, so
+    ``Lambda = J^-T M J^-1`` has the axes ``e_theta, e_phi, e_r`` and the masses ``M_00 / (r cos phi)^2``,
+    ``M_11 / r^2`` and ``M_22``. ValueError where ``J`` is singular (the boom vertical, or of no length)."""
+    theta, phi, r = q
+    ct, st, c, s = math.cos(theta), math.sin(theta), math.cos(phi), math.sin(phi)
+    if r * c == 0.0:
+        raise ValueError(f"the end-point inertia is unbounded at q = {tuple(q)} (J is singular)")
+    b, sl = arm.boom_inertia_com_kgm2, arm.slide_inertia_com_kgm2
+    m1c2 = arm.boom_mass_kg * arm.boom_com_m**2
+    m2r2 = arm.slide_mass_kg * r * r
+    m_theta = arm.turret_izz_kgm2 + (m1c2 + m2r2) * c * c + (b[0] + sl[0]) * s * s + (b[1] + sl[1]) * c * c
+    m_phi = m1c2 + m2r2 + b[2] + sl[2]
+    masses = (m_theta / (r * c) ** 2, m_phi / (r * r), arm.slide_mass_kg)
+    axes = ((-st, ct, 0.0), (-s * ct, -s * st, c), (c * ct, c * st, s))
+    return masses, axes
+
+
 def potential(pf: PointField, x: Vec) -> float:
     """``phi_total(x)`` (J): equals :func:`marble.core.fields.potential` at one point."""
     if pf.n_components >= VECTOR_THRESHOLD:

@@ -57,6 +57,10 @@ class ArmModel(Protocol):
 
     def end_point_inertia(self, q: Joints) -> np.ndarray: ...
 
+    def end_point_eigen(self, q: Joints) -> tuple[Sequence[float], Sequence[Sequence[float]]]:
+        """The end-point inertia's eigen-masses (kg) and unit eigen-axes (world): what a reach's damping needs."""
+        ...
+
     def min_end_point_mass(self) -> float:
         """The lightest end-point mass anywhere (kg): ``|v| <= sqrt(2 E / m_min)`` bounds the speed."""
         ...
@@ -145,6 +149,9 @@ class RRPArm:
 
     def end_point_inertia(self, q: Joints) -> np.ndarray:
         return rrp.end_point_inertia(np.asarray(q, dtype=float), self.params)
+
+    def end_point_eigen(self, q: Joints) -> tuple[Sequence[float], Sequence[Sequence[float]]]:
+        return scalar.end_point_eigen(tuple(float(v) for v in q), self.params)  # closed form, plain floats
 
     @cached_property
     def _m_min(self) -> float:
@@ -270,6 +277,11 @@ class ChainArm:
 
     def end_point_inertia(self, q: Joints) -> np.ndarray:
         return self.robot.end_point_inertia(np.asarray(q, dtype=float))
+
+    def end_point_eigen(self, q: Joints) -> tuple[Sequence[float], Sequence[Sequence[float]]]:
+        lam = self.end_point_inertia(q)
+        masses, axes = np.linalg.eigh(0.5 * (lam + lam.T))
+        return masses.tolist(), axes.T.tolist()  # (axes as rows: one unit vector each)
 
     @cached_property
     def _m_min(self) -> float:

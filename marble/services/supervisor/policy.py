@@ -58,15 +58,21 @@ def _mat(a: np.ndarray) -> T.Mat3:
 def reach_damping(q: np.ndarray, p: PolicyParams, force_tol: float, position_tol: float) -> np.ndarray:
     """The optimal damping of a reach (:func:`marble.core.impedance.optimal_impedance_tensor`, which tests keep as
     its reference): one ``k = Ftol/Xtol`` on every eigen-axis of the end-point inertia, ``b_i = sqrt(2 k m_i)``,
-    so ``B = sqrt(2 k) Lambda^(1/2)``, from one eigendecomposition (the general tensor, per-axis tolerances and
-    checks, took ~8x as long, in every command)."""
+    so ``B = sqrt(2 k) Lambda^(1/2)``, from the inertia's eigen-axes (closed form on the R-R-P arm; the general
+    tensor, numpy's inverse and eigendecomposition and per-axis checks, took most of every reach command)."""
     if not all(math.isfinite(v) and v > 0.0 for v in (force_tol, position_tol)):
         raise ValueError(f"tolerances must be finite numbers > 0, got {force_tol!r} N, {position_tol!r} m")
-    lam = p.kin.end_point_inertia(q)
-    masses, axes = np.linalg.eigh(0.5 * (lam + lam.T))
-    if not masses[0] > 0.0:
+    masses, axes = p.kin.end_point_eigen(q)  # the R-R-P arm: closed form in plain floats
+    if not min(masses) > 0.0:
         raise ValueError(f"inertia tensor must be positive definite, eigen-masses {masses}")
-    return (axes * np.sqrt(2.0 * force_tol / position_tol * masses)) @ axes.T
+    g = 2.0 * force_tol / position_tol
+    b = [[0.0] * 3 for _ in range(3)]
+    for m, a in zip(masses, axes, strict=True):
+        w = math.sqrt(g * m)
+        for i in range(3):
+            for j in range(3):
+                b[i][j] += w * a[i] * a[j]
+    return np.array(b)
 
 
 def hill_height(available_j: float, radius_m: float, range_m: float, p: PolicyParams) -> float:
