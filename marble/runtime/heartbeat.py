@@ -1,6 +1,7 @@
 """A file that says whether this service does its job, for a container's healthcheck.
 
-Every health message (every 0.5 s) rewrites it, atomically (a new file renamed over the old): one line,
+The health messages rewrite it (at most every 0.25 s, ``BEAT_MIN_S`` in marble.runtime.service, and at once
+when the verdict changes), atomically (a new file renamed over the old): one line,
 
     ok <pid> <detail>           the service does its job
     stuck <pid> <detail>        it runs but does not do its job (its status is ``degraded``: a plant that does not

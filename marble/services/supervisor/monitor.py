@@ -25,14 +25,15 @@ from marble.messages.codec import Decoder
 from marble.messages.validate import Envelope, check_invaders
 from marble.robot.arm import ArmModel, arm_model
 from marble.runtime.bus import Sample
+from marble.runtime.service import HEALTH_PERIOD_S
 
 log = logging.getLogger(__name__)
 
 BOUND_TOLERANCE = 1.02  # discretisation (zero-order hold at the axis rate) and ~float noise
 BOUND_FLOOR_MPS = 1e-6  # a command issued at rest at its minimum has a bound of 0: integrator noise is no violation
 KEPT_VIOLATIONS = 5
-# A service that has sent no health message for this long is said silent (it sends one every HEALTH_PERIOD_S,
-# 0.1 s): hung, or starved of CPU. Saying is all: a kill waits for its lease (marble up's watchdog) or its
+# A service that has sent no health message for this long is said silent (it sends one every HEALTH_PERIOD_S):
+# hung, or starved of CPU. Saying is all: a kill waits for its lease (marble up's watchdog) or its
 # healthcheck (compose), which a machine busy for a moment does not trip (a 0.3 s lease did, beside a CPU hog).
 SILENT_S = 0.3
 
@@ -173,8 +174,8 @@ class Monitor:
             quiet = now - max(t, awake_since)
             if quiet > silent_s and name not in self.silent:
                 self.silent[name] = t
-                log.warning("%s silent for %.2f s: no health message (it sends one every 0.1 s): hung, or starved "
-                            "of CPU", name, quiet)
+                log.warning("%s silent for %.2f s: no health message (it sends one every %g s): hung, or starved "
+                            "of CPU", name, quiet, HEALTH_PERIOD_S)
             elif quiet <= silent_s and name in self.silent:
                 log.info("%s speaks again, after %.2f s of silence", name, t - self.silent.pop(name, t))
 
