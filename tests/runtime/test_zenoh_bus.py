@@ -176,6 +176,9 @@ def _exchange(endpoint: str, lowlatency: bool) -> list[Sample | None]:
     cfg = BusConfig(connect=(endpoint,), lowlatency=lowlatency)
     try:
         with open_bus(cfg) as a, open_bus(cfg) as b:
+            # the peers link directly first: a probe that went through the router while they did tells nothing
+            # (on a loaded machine the route changed after it, and all three samples were lost)
+            assert eventually(lambda: b.zid in a.peers() and a.zid in b.peers(), 10.0), "the peers link directly"
             q: BoundedQueue[Sample] = BoundedQueue(16)
             b.subscribe("test/data/**", q)
             wait_until_routed(a, "test/data/probe", q)

@@ -70,3 +70,47 @@ def test_a_restarted_plant_is_not_judged_by_the_bounds_of_the_previous_plant():
     mon.on_state(state(3, 41, 0.6))
     assert mon.bound_violations == 1, "the new plant's own commands are judged as before"
     assert mon.violations[0]["cmd_seq"] == 41 and mon.violations[0]["state_seq"] == 3
+
+
+def moving_state(seq: int, cmd_seq: int, q: tuple[float, ...], qd: tuple[float, ...]) -> Sample:
+    """A state of the R-R-P arm whose end-point velocity follows from its joints' (v = J(q) qd, by central
+    differences of the forward kinematics)."""
+    import numpy as np
+
+    from marble.robot.arm import arm_model
+
+    kin, h = arm_model("rrp"), 1e-6
+
+    def x_after(dt: float) -> np.ndarray:
+        return np.asarray(kin.fk(tuple(a + dt * b for a, b in zip(q, qd, strict=True))))
+
+    v = tuple(float(c) for c in (x_after(h) - x_after(-h)) / (2 * h))
+    st = T.PlantState(seq=seq, t_s=seq * 1e-3, stamp_s=0.0, q=q, qd=qd, x=tuple(kin.fk(q)), v=v,
+                      f_contact=(0.0, 0.0, 0.0), f_ext=(0.0, 0.0, 0.0), cmd_seq=cmd_seq, tau=(0.0, 0.0, 0.0))
+    return Sample("marble/arm1/observe", encode(st), "application/msgpack", None)
+
+
+def test_a_command_planned_from_a_late_state_is_judged_by_the_energy_it_took_effect_with():
+    """States that reach the supervisor late (a healed partition delivers them in a burst) make it plan from the
+    past: the arm at rest then, its a-priori bound ~0, while the arm moves by the time the axes take the command.
+    Passivity bounds the speed from the energy the command took effect with, so that is the bound the arm is held
+    to; a state faster than that is still a violation."""
+    import numpy as np
+
+    from marble.services.supervisor import policy
+
+    p = policy.PolicyParams()
+    q_rest = (0.0, 0.3, 0.6)
+    cmd, planned = policy.reach_command(9, 0.0, p.kin.fk(q_rest), [], np.array(q_rest), np.zeros(3), p)
+    assert planned < 1e-3, "planned at rest at its own target: no energy, so a bound of ~0"
+    mon = Monitor()
+    mon.add_bound(9, planned, policy.command_bound_from(cmd, p))
+    moving = (0.0, 0.2, 0.0)  # rad/s of the shoulder: the arm moves when the command takes effect
+    mon.on_state(moving_state(100, 8, q_rest, moving))  # the last state under the previous command
+    mon.on_state(moving_state(101, 9, q_rest, moving))  # the first under this one: the same energy, damped from here
+    assert mon.bound_violations == 0, mon.violations
+    took_effect = policy.command_bound(cmd, np.array(q_rest), np.array(moving), p)
+    assert took_effect > 10 * planned + 1e-3, "the energy it took effect with allows the speed it moves at"
+    mon.on_state(moving_state(102, 9, q_rest, (0.0, 0.4, 0.0)))  # twice as fast: four times the energy it took
+    assert mon.bound_violations == 1, "faster than the energy it took effect with allows"
+    assert abs(mon.violations[0]["bound_mps"] - took_effect) < 1e-9, mon.violations

@@ -37,6 +37,8 @@ KEPT_VIOLATIONS = 5
 # healthcheck (compose), which a machine busy for a moment does not trip (a 0.3 s lease did, beside a CPU hog).
 SILENT_S = 0.3
 
+BoundFn = Callable[[tuple[float, ...], tuple[float, ...]], float]  # a command's energy bound from (q, qd)
+
 
 class Monitor:
     def __init__(self, boundary: Boundary | None = None, envelope: Envelope = Envelope(),
@@ -63,7 +65,10 @@ class Monitor:
         self.max_speed = 0.0
         self.clearance = CollisionCount()
         self.links = LinkCollisionCount()  # every link (a capsule, marble.robot.links), from q: counted simply
-        self.bounds: OrderedDict[int, float] = OrderedDict()  # cmd seq -> a-priori speed bound
+        # cmd seq -> (a-priori speed bound, the command's bound from any (q, qd): for the state it took effect in)
+        self.bounds: OrderedDict[int, tuple[float, BoundFn | None]] = OrderedDict()
+        self._took_effect: tuple[T.PlantState | None, T.PlantState] | None = None  # states around the last switch
+        self._effect_bound: float | None = None  # the command in force's bound from them, once asked for
         self.max_bound = 0.0
         self.bound_violations = 0
         self.min_bound_margin = math.inf
@@ -93,9 +98,12 @@ class Monitor:
     def min_link_clearance(self) -> float:
         return self.links.min_clearance
 
-    def add_bound(self, seq: int, bound: float) -> None:
+    def add_bound(self, seq: int, bound: float, from_state: BoundFn | None = None) -> None:
+        """Command ``seq``'s a-priori speed ``bound`` (from the state it was planned from) and ``from_state``, its
+        bound from any ``(q, qd)`` (``policy.command_bound``): a state over the a-priori bound is judged by the
+        energy the command took effect with (see ``on_state``)."""
         with self._lock:
-            self.bounds[seq] = bound
+            self.bounds[seq] = (bound, from_state)
             while len(self.bounds) > 2000:
                 self.bounds.popitem(last=False)
         self.max_bound = max(self.max_bound, bound)
@@ -121,9 +129,15 @@ class Monitor:
             self.max_interface_force = force
         if st.cmd_seq != self.acked_cmd_seq:
             self.acked_cmd_seq = st.cmd_seq
+            # the state before counts only if it is the one just before (not one from before a gap in the states)
+            before = prev if prev is not None and prev.seq == st.seq - 1 else None
+            self._took_effect, self._effect_bound = (before, st), None
         with self._lock:
-            bound = self.bounds.get(st.cmd_seq)
-        if bound is not None:
+            entry = self.bounds.get(st.cmd_seq)
+        if entry is not None:
+            bound = entry[0]
+            if speed > bound * BOUND_TOLERANCE + BOUND_FLOOR_MPS and entry[1] is not None:
+                bound = max(bound, self._bound_where_it_took_effect(entry[1]))
             self.min_bound_margin = min(self.min_bound_margin, bound - speed)
             if speed > bound * BOUND_TOLERANCE + BOUND_FLOOR_MPS:
                 self.bound_violations += 1
@@ -138,6 +152,21 @@ class Monitor:
             self.links.observe(st.t_s, lambda: self.arm.link_segment_pairs(q), self._link_radii, self.invaders)
         if self._on_state is not None:
             self._on_state()
+
+    def _bound_where_it_took_effect(self, from_state: BoundFn) -> float:
+        """The command in force's energy bound from the states it took effect between: the last state under the
+        previous command (its first efforts were computed from it) and the first under this one; the larger.
+
+        The a-priori bound is the energy of the state the supervisor planned from. When states reach it late
+        (a healed partition delivers 1.3 s of them in a burst; an overloaded machine), it plans from the past:
+        the arm at rest then, moving by the time the axes take the command. The axes judge the command from their
+        own, newer state (and refuse it over the speed limit); passivity bounds the speed from the energy it takes
+        effect with. Computed only for a state over the a-priori bound, once per command."""
+        if self._effect_bound is None:
+            took = self._took_effect
+            states = [] if took is None else [s for s in took if s is not None and len(s.q) == self.arm.n]
+            self._effect_bound = max((from_state(s.q, s.qd) for s in states), default=0.0)
+        return self._effect_bound
 
     def on_invaders(self, sample: Sample) -> None:
         inv = self.boundary.decode(self._inv_dec, sample.key, sample.payload, sample.encoding)

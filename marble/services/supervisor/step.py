@@ -45,7 +45,10 @@ from marble.services.supervisor import policy
 # m/s, in half the runs. Observed states otherwise come 3 ms after their stamp (p99 8 ms; 0.05 s at the warm-up,
 # whose state 0 is re-sent every 50 ms). 0.1 s also stopped the commands on a loaded machine (a CPU hog beside the
 # tests: states reached a starved supervisor >0.1 s late, its commands expired and the axes held); at 0.25 s (the
-# commands' ttl) the healed partition gave 0 violations in 5 of 5 runs. Hosts' clocks must agree to well within this.
+# commands' ttl) the healed partition gave 0 violations in 5 of 5 runs, and later 2-3 in 3 of 5 (CI, 2026-12-17):
+# within 0.25 s a plan is still from the past, so the monitor judges a state over its command's a-priori bound by
+# the energy the command took effect with (Monitor._bound_where_it_took_effect). Hosts' clocks must agree to well
+# within this.
 STALE_STATE_S = 0.25
 
 

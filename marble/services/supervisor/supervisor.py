@@ -169,7 +169,7 @@ class Supervisor:
         cmd = out.command
         if cmd is None:
             return
-        m.add_bound(cmd.seq, out.bound_mps)
+        m.add_bound(cmd.seq, out.bound_mps, policy.command_bound_from(cmd, self.params.policy))
         self._cmd_pub.put(encode(cmd))
         self._commanded_at = time.monotonic()
         self.shell.cmd_seq = cmd.seq
