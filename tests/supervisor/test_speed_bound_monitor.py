@@ -114,3 +114,23 @@ def test_a_command_planned_from_a_late_state_is_judged_by_the_energy_it_took_eff
     mon.on_state(moving_state(102, 9, q_rest, (0.0, 0.4, 0.0)))  # twice as fast: four times the energy it took
     assert mon.bound_violations == 1, "faster than the energy it took effect with allows"
     assert abs(mon.violations[0]["bound_mps"] - took_effect) < 1e-9, mon.violations
+
+
+def test_a_command_back_after_a_fallback_period_is_still_judged_from_its_own_take_over():
+    """A period with a reused or braked effort echoes no command (-1). When the command's efforts come back, the
+    energy the fallback added is not forgiven: the bound stays the one from the command's own take-over."""
+    import numpy as np
+
+    from marble.services.supervisor import policy
+
+    p = policy.PolicyParams()
+    q = (0.0, 0.3, 0.6)
+    cmd, planned = policy.reach_command(9, 0.0, p.kin.fk(q), [], np.array(q), np.zeros(3), p)
+    mon = Monitor()
+    mon.add_bound(9, planned, policy.command_bound_from(cmd, p))
+    slow, fast = (0.0, 0.1, 0.0), (0.0, 0.3, 0.0)
+    mon.on_state(moving_state(100, 8, q, slow))
+    mon.on_state(moving_state(101, 9, q, slow))  # taken over at this energy
+    mon.on_state(moving_state(102, -1, q, fast))  # a fallback period: judged by no command
+    mon.on_state(moving_state(103, 9, q, fast))  # back: faster than command 9's take-over allows
+    assert mon.bound_violations == 1, mon.violations

@@ -69,6 +69,7 @@ class Monitor:
         self.bounds: OrderedDict[int, tuple[float, BoundFn | None]] = OrderedDict()
         self._took_effect: tuple[T.PlantState | None, T.PlantState] | None = None  # states around the last switch
         self._effect_bound: float | None = None  # the command in force's bound from them, once asked for
+        self._took_seq = -1  # the command they are of
         self.max_bound = 0.0
         self.bound_violations = 0
         self.min_bound_margin = math.inf
@@ -129,9 +130,11 @@ class Monitor:
             self.max_interface_force = force
         if st.cmd_seq != self.acked_cmd_seq:
             self.acked_cmd_seq = st.cmd_seq
-            # the state before counts only if it is the one just before (not one from before a gap in the states)
-            before = prev if prev is not None and prev.seq == st.seq - 1 else None
-            self._took_effect, self._effect_bound = (before, st), None
+            if st.cmd_seq >= 0 and st.cmd_seq != self._took_seq:  # a new command (not one back after a fallback:
+                # the energy a reused or braked effort added stays counted against the command's own take-over)
+                # the state before counts only if it is the one just before (not one from before a gap in the states)
+                before = prev if prev is not None and prev.seq == st.seq - 1 else None
+                self._took_seq, self._took_effect, self._effect_bound = st.cmd_seq, (before, st), None
         with self._lock:
             entry = self.bounds.get(st.cmd_seq)
         if entry is not None:
