@@ -368,6 +368,8 @@ if "collisions" not in figures:
     problems.append("no supervisor health figures")
 elif figures["collisions"] != 0:
     problems.append(f"supervisor counts {figures['collisions']:g} collisions")
+elif figures.get("speed_bound_violations", 0) != 0:  # since the supervisor (re)started
+    problems.append(f"supervisor counts {figures['speed_bound_violations']:g} states faster than their energy bound")
 b = before.get("deadline") if before else None
 if dl and b:
     if dl["cycles"] <= b["cycles"]:
