@@ -132,6 +132,14 @@ class ErrorTally:
             self.by_key[report.key] += 1
             self.last_reason[report.service] = report.reason
 
+    def last_reasons(self) -> dict[str, str]:
+        """Per service, the reason of its last rejection (the owner's own boundary included)."""
+        with self._lock:
+            reasons = dict(self.last_reason)
+        if self._boundary.last_reason:
+            reasons[self._own] = self._boundary.last_reason
+        return reasons
+
     def totals(self) -> tuple[dict[str, int], dict[str, int]]:
         """(rejected per service, rejected per key), the owner's own boundary included."""
         with self._lock:

@@ -37,7 +37,8 @@ def marble_up(tmp_path_factory: pytest.TempPathFactory) -> Iterator[MarbleUp]:
         yield up
         report, out = up.stop()
         assert report["safe_stops"] == 0 and report["restarts"] == 0, f"a safe stop or a restart:\n{out[-2000:]}"
-        assert report["rejected_messages"] == 0, f"a service refused an example's message: {report['rejected_by_key']}"
+        assert report["rejected_messages"] == 0, (f"a service refused a message: {report['rejected_by_key']}, "
+                                                f"why: {report['rejected_last_reason']}")
     finally:
         up.close()
 

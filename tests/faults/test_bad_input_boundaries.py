@@ -123,6 +123,9 @@ def test_error_tally_counts_every_service_s_rejections_even_when_reports_are_los
     assert by_service == {"axis0": 4, "plant": 5, "supervisor": 5}, by_service
     assert by_key == {"marble/arm1/state": 3, "marble/arm1/effort/1": 5, "marble/arm1/command/task": 4,
                       "marble/arm1/error": 1}, "per key: the reports received"
+    reasons = tally.last_reasons()  # the run report's rejected_last_reason: why, not only how many
+    assert reasons["axis0"] == "x" and reasons["plant"] == "x", reasons
+    assert reasons["supervisor"].startswith("invalid ErrorReport"), "its own last: the undecodable report"
 
 
 def test_boundary_counts_exactly_under_concurrent_rejections():

@@ -146,6 +146,7 @@ def report(sup: Supervisor, children: Children, wall_s: float) -> dict[str, obje
         "rejected_messages": sum(rejected_by_service.values()),
         "rejected_by_service": rejected_by_service,
         "rejected_by_key": rejected_by_key,
+        "rejected_last_reason": m.errors.last_reasons(),  # per service: why its last refusal was
         "envelope_refusals": sup.envelope_refusals,
         "safe_stop_lowered": sup.safe_stop_lowered,
         "max_interface_force_n": m.max_interface_force,

@@ -34,8 +34,8 @@ BOUND_TOLERANCE = 1.02  # discretisation (zero-order hold at the axis rate) and 
 # a little, not the command's field, shows: integrator noise, and on an overloaded machine most likely the plant's
 # fallback (a missing effort applied once more, from the state before: close to passive, not exactly; not isolated
 # yet). A second robot beside the first in containers (53 % of cycles missed) gave 0.6 mm/s over a bound of
-# 0.27 mm/s (docker-check, 2026-12-17). A speed limit is a safety figure (hundreds of mm/s); 1 mm/s is far below any, and a plan from a
-# stale state gave 10-40 mm/s over its bound: still seen.
+# 0.27 mm/s (docker-check, 2026-12-17). A speed limit is a safety figure (hundreds of mm/s); 1 mm/s is far
+# below any, and a plan from a stale state gave 10-40 mm/s over its bound: still seen.
 BOUND_FLOOR_MPS = 1e-3
 KEPT_VIOLATIONS = 5
 # A service that has sent no health message for this long is said silent (it sends one every HEALTH_PERIOD_S):
