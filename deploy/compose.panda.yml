@@ -8,7 +8,7 @@
 # file's axis0 with another index (an override file cannot use the base file's anchors, hence the copy below;
 # tests/test_compose_models.py checks that they agree). Seven axis processes need more than two cores to keep
 # real time (docs/deploy.md, "Another arm"; short of them the supervisor stops the arm safely).
-# Real-time scheduling: deploy/compose.realtime.yml covers the plant and axis0..axis2 only.
+# Real-time scheduling: deploy/compose.realtime.yml (the plant and axis0..axis2) and deploy/compose.realtime.panda.yml.
 
 x-axis: &axis
   image: marble-core:${MARBLE_IMAGE_TAG:-latest}

@@ -97,7 +97,7 @@ def test_by_default_no_two_services_check_their_health_at_the_same_interval(mode
 
 
 def test_every_shipped_arm_but_the_base_files_has_an_override():
-    found = sorted(p.name for p in (ROOT / "deploy").glob("compose.*.yml") if p.name != "compose.realtime.yml")
+    found = sorted(p.name for p in (ROOT / "deploy").glob("compose.*.yml") if not p.name.startswith("compose.realtime"))
     assert found == sorted(f"compose.{m}.yml" for m in MODELS if m != "rrp"), "one override per shipped arm"
 
 
@@ -115,6 +115,39 @@ def test_docker_compose_merges_the_override_as_this_test_reads_it(model):
     for n, s in merged.items():
         assert s["image"].startswith(f"marble-{role_of(n)}:"), f"{n} runs {s['image']}"
         assert s["build"]["args"] == {"MARBLE_ROLE": role_of(n)}, n
+
+
+REALTIME = ROOT / "deploy" / "compose.realtime.yml"
+
+
+def realtime_files(model: str) -> list[Path]:
+    """The override files that give an arm's real-time services their scheduling limit, after its own."""
+    return [REALTIME] + ([] if model == "rrp" else [ROOT / "deploy" / f"compose.realtime.{model}.yml"])
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_real_time_scheduling_covers_the_plant_and_every_axis_of_each_arm(model):
+    """With the real-time overrides every process of the loop may ask for SCHED_FIFO (the limit), and the files name
+    no service the arm does not run (an override that did would add a service with no image)."""
+    merged = services(model)
+    for f in realtime_files(model):
+        over = _load(f)["services"]
+        assert set(over) <= set(merged), f"{f.name} names services {model} does not run: {set(over) - set(merged)}"
+        merged = _merge(merged, over)
+    loop = {n: s for n, s in merged.items() if n == "plant" or n.startswith("axis")}
+    assert len(loop) == describe(model).n + 1, sorted(loop)
+    for n, s in loop.items():
+        assert s.get("ulimits", {}).get("rtprio") == 99, f"{model}: {n} has no real-time limit: {s.get('ulimits')}"
+        assert "MARBLE_RT_PRIORITY" in s["environment"], f"{model}: {n} is not told its priority"
+    others = {n for n, s in merged.items() if "ulimits" in s} - set(loop)
+    assert not others, f"only the loop's processes run real time: {others}"
+    if shutil.which("docker-compose") is not None:  # and compose's own merge agrees
+        files = [a for f in [BASE, *([] if model == "rrp" else [override(model)]), *realtime_files(model)]
+                 for a in ("-f", str(f))]
+        out = subprocess.run(["docker-compose", *files, "config"], cwd=ROOT, capture_output=True, text=True,
+                             timeout=60, check=True).stdout
+        theirs = YAML(typ="safe").load(out)["services"]
+        assert {n for n, s in theirs.items() if s.get("ulimits", {}).get("rtprio") == 99} == set(loop)
 
 
 # The image each service runs (deploy/Dockerfile's MARBLE_ROLE): what it imports and no more (tests/test_image_roles.py)
