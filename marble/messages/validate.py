@@ -264,6 +264,26 @@ def check_speed_bound(cmd: T.ImpedanceCommand, bound_mps: float, env: Envelope =
                        "near the arm, or slow the arm down first")
 
 
+# A damping effort held for one period h takes out rate * h of the motion it damps (rate: the arm's fastest damped
+# mode, ArmModel.damping_rate). Beyond all of it the held effort reverses the motion: above 1 it rings, above 2 it
+# grows. The UR5's last link (~1e-4 kg m^2 about its axis) rang at 1 kHz above a rotational damping of 0.2 N m s/rad,
+# the Panda's (ten times heavier) would from ~5; the envelope's own bounds know no inertia.
+MAX_SAMPLED_DAMPING = 1.0
+
+
+def check_sampled_damping(cmd: T.ImpedanceCommand, rate_per_s: float, period_s: float) -> None:
+    """Refuse a command whose damping is too stiff for the loop's period at the arm's pose: ``rate_per_s *
+    period_s`` over :data:`MAX_SAMPLED_DAMPING`."""
+    share = rate_per_s * period_s
+    if not share <= MAX_SAMPLED_DAMPING:  # also refuses a NaN
+        raise Rejected(
+            f"command {cmd.seq}: its damping is too stiff for the loop's period: at this pose the fastest damped "
+            f"motion decays at {rate_per_s:.4g} 1/s, {share:.3g} of it per {1e3 * period_s:.3g} ms period (over "
+            f"{MAX_SAMPLED_DAMPING:g}, the effort held for a period reverses the motion it damps: it rings, and from 2 "
+            f"it grows); scale damping, rot_damping and posture_damping by {MAX_SAMPLED_DAMPING / share:.2g} or less, "
+            "or run the loop faster")
+
+
 def reachable(target: T.Vec3, arm: Arm = ArmParams(), margin_m: float = 0.0) -> str | None:
     """``None`` if the end-point can reach ``target``, else the reason (the R-R-P arm: the target's spherical
     coordinates against the joint limits; a chain: its distance from the shoulder against the reach)."""

@@ -65,6 +65,14 @@ class ArmModel(Protocol):
         """The lightest end-point mass anywhere (kg): ``|v| <= sqrt(2 E / m_min)`` bounds the speed."""
         ...
 
+    def damping_rate(self, q: Joints, damping: Sequence[float], rot_damping: Sequence[float] | None = None,
+                     posture_damping: float = 0.0) -> float:
+        """How fast the commanded damping alone takes motion out at ``q`` (1/s): the largest eigenvalue of
+        ``M(q)^-1 D``, ``D = J_v^T B J_v + J_w^T B_r J_w + d_p N(q)`` (``B``, ``B_r`` row-major 3x3, ``N`` the
+        null-space projector of the posture). An effort held for a period ``h`` takes out ``rate * h`` of that
+        motion: more than all of it reverses the motion (above 1 it rings; above 2 it grows)."""
+        ...
+
     def workspace_m(self) -> float:
         """How far from the shoulder the end-point gets (m): what a scenario is scaled to."""
         ...
@@ -152,6 +160,13 @@ class RRPArm:
 
     def end_point_eigen(self, q: Joints) -> tuple[Sequence[float], Sequence[Sequence[float]]]:
         return scalar.end_point_eigen(tuple(float(v) for v in q), self.params)  # closed form, plain floats
+
+    def damping_rate(self, q: Joints, damping: Sequence[float], rot_damping: Sequence[float] | None = None,
+                     posture_damping: float = 0.0) -> float:
+        masses, axes = self.end_point_eigen(q)  # Lambda^-1 = sum a a^T / m: the end-point's mobility
+        a = np.asarray(axes, dtype=float)
+        mobility = a.T @ np.diag([1.0 / m for m in masses]) @ a
+        return _largest_real_eigenvalue(mobility @ np.asarray(damping, dtype=float).reshape(3, 3))
 
     @cached_property
     def _m_min(self) -> float:
@@ -269,6 +284,19 @@ class ChainArm:
         except np.linalg.LinAlgError:  # exactly singular: the least-squares Lambda, bounded
             return tau0 - jac.T @ np.linalg.lstsq(inv, rhs, rcond=1e-10)[0]
 
+    def damping_rate(self, q: Joints, damping: Sequence[float], rot_damping: Sequence[float] | None = None,
+                     posture_damping: float = 0.0) -> float:
+        qa = np.asarray(q, dtype=float)
+        jac, mass = self.robot.jacobian(qa), self.robot.mass_matrix(qa)
+        b6 = np.zeros((6, 6))
+        b6[:3, :3] = np.asarray(damping, dtype=float).reshape(3, 3)
+        if rot_damping is not None:
+            b6[3:, 3:] = np.asarray(rot_damping, dtype=float).reshape(3, 3)
+        d = jac.T @ b6 @ jac
+        if posture_damping:  # -d_p qd through the null-space projector: column by column
+            d += posture_damping * self.null_space_effort(qa, np.eye(self.n))
+        return _largest_real_eigenvalue(np.linalg.solve(mass, d))
+
     def kinetic_energy(self, q: Joints, qd: Joints) -> float:
         return self.robot.kinetic_energy(np.asarray(q, dtype=float), np.asarray(qd, dtype=float))
 
@@ -366,3 +394,9 @@ def arm_model(model: str = "rrp", params: ArmParams | None = None) -> ArmModel:
 def as_arm(arm: ArmParams | ArmModel) -> ArmModel:
     """An :class:`ArmModel` for either: the R-R-P arm's parameters (a variant of the paper's arm) or a model."""
     return arm_model("rrp", arm) if isinstance(arm, ArmParams) else arm
+
+
+def _largest_real_eigenvalue(a: np.ndarray) -> float:
+    """The largest real part of ``a``'s eigenvalues (``M^-1 D`` is similar to a symmetric matrix when ``D`` is
+    symmetric: real; a posture's projector makes it only nearly so)."""
+    return float(np.max(np.linalg.eigvals(a).real))

@@ -44,7 +44,14 @@ from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.boundary import HotDecoder
 from marble.messages.codec import Decoder, encode
-from marble.messages.validate import Envelope, Rejected, check_impedance, check_speed_bound
+from marble.messages.validate import (
+    MAX_SAMPLED_DAMPING,
+    Envelope,
+    Rejected,
+    check_impedance,
+    check_sampled_damping,
+    check_speed_bound,
+)
 from marble.robot import DEFAULT_MODEL
 from marble.robot.arm import speed_bound
 from marble.runtime.bus import Bus, Sample
@@ -174,6 +181,8 @@ class AxisWorker:
         self._arm_limit = self.kin.effort_limit[config.axis]
         self._m_min = self.kin.min_end_point_mass()
         self._state: T.PlantState | None = None  # the last state: the energy bound of a new command starts there
+        self._period_s = 0.0  # the plant's period, from two consecutive states (0: not seen yet)
+        self.too_stiff = 0  # commands refused because their damping rings at this period
         self._unchecked: T.ImpedanceCommand | None = None  # accepted before any state: checked at the first one
         self._last_state_s = -1e9  # monotonic time of the last state answered
         self._slack = threading.Event()  # set right after an effort went out, while a command waits for it
@@ -217,6 +226,8 @@ class AxisWorker:
         state = self._state
         if state is not None and not self._within_speed_limit(cmd, active, state):
             return
+        if state is not None and self._period_s > 0.0 and not self._damping_fits(cmd, active, state):
+            return
         self._unchecked = cmd if state is None else None
         # its gains and fields take over over a few periods, when the effort would step (a re-command that moves
         # the target or a hill a little changes the effort a little: at once; so does one taken while holding)
@@ -251,6 +262,26 @@ class AxisWorker:
             return False
         return True
 
+    def _damping_fits(self, cmd: T.ImpedanceCommand, active: ActiveCommand, state: T.PlantState) -> bool:
+        """Refuse (report, keep the command in force) a command whose damping is too stiff for the plant's period
+        at this pose (:func:`marble.messages.validate.check_sampled_damping`). A translational damping alone is
+        judged first against the lightest end-point mass anywhere (a bound of its rate, in plain floats): only a
+        command near the limit, or with rotational or posture damping, costs an eigenvalue."""
+        pose = active.pose
+        rot = None if pose is None or not any(pose.rot_damping) else pose.rot_damping
+        posture = 0.0 if pose is None else pose.posture_damping
+        b = [v for row in cmd.damping for v in row]
+        h = self._period_s
+        if rot is None and not posture and math.sqrt(sum(v * v for v in b)) / self._m_min * h <= MAX_SAMPLED_DAMPING:
+            return True
+        try:
+            check_sampled_damping(cmd, self.kin.damping_rate(state.q, b, rot, posture), h)
+        except Rejected as exc:
+            self.too_stiff += 1
+            self.shell.boundary.reject(self._cmd_key, str(exc), cmd.seq)
+            return False
+        return True
+
     def _bound_in_force(self, state: T.PlantState) -> float:
         """The energy bound, from ``state``, of what the axis applies now: the command in force, or (holding,
         damping only) no potential at all."""
@@ -270,6 +301,9 @@ class AxisWorker:
                                                    f"{self.kin.n} axes of {self.kin.name}: start it for the same "
                                                    "model as the plant (--model)", state.seq)
             return
+        prev = self._state
+        if prev is not None and state.seq == prev.seq + 1:
+            self._period_s = state.t_s - prev.t_s
         self._state = state
         active = self.active
         if self._unchecked is not None:  # rare: a command that arrived before the first state
@@ -303,6 +337,7 @@ class AxisWorker:
         lim = self.limiter
         figures = {"answered": float(self.answered), "refused_speed": float(self.refused),
                    "accepted_lowering_bound": float(self.lowered), "stale_dropped": float(self.stale),
+                   "refused_too_stiff": float(self.too_stiff),
                    "force_limited": float(lim.force_limited), "rate_limited": float(lim.rate_limited),
                    "max_force_n": lim.max_force_n}
         if self._fault is not None:
