@@ -1,6 +1,5 @@
-"""The supervisor's policy loop wakes for an observed state that a command is due for (or a restarted plant's), from
-the bus thread or the event loop's own, and otherwise sleeps: no polling, and no wake-up for a step with nothing to
-do."""
+"""The supervisor's policy loop wakes on each new observed state, from the bus thread or the event loop's own, and
+otherwise sleeps: no polling."""
 
 from __future__ import annotations
 
@@ -21,7 +20,7 @@ async def until(condition, timeout_s: float = 5.0) -> None:  # type: ignore[no-u
 
 
 @pytest.mark.asyncio
-async def test_a_due_state_observed_on_any_thread_wakes_the_policy_loop_and_nothing_else_does():
+async def test_a_state_observed_on_any_thread_wakes_the_policy_loop_and_nothing_else_does():
     s = SupervisorOnBus()
     steps = 0
     command = s.sup.command
@@ -52,22 +51,11 @@ async def test_a_due_state_observed_on_any_thread_wakes_the_policy_loop_and_noth
         assert s.commands[1].seq == 2, "a state from a bus thread wakes the loop too"
 
         before = steps
-        for seq in range(26, 45):  # states within one command period: the step would have nothing to do
+        for seq in range(26, 36):  # ten states within one command period, before the loop gets to run
             s.observe.put(encode(arm_state(seq)))
         await asyncio.sleep(0.05)
-        assert steps == before, f"no command due, no wake-up: {steps - before} steps for 19 states"
-        assert len(s.commands) == 2, "and nothing commanded before 20 ms of simulated time have passed"
-
-        for seq in range(45, 55):  # due from 45 ms on: ten states before the loop gets to run
-            s.observe.put(encode(arm_state(seq)))
-        await until(lambda: len(s.commands) == 3)
-        await asyncio.sleep(0.05)
-        assert steps - before == 1, f"a burst of due states is one step, on the latest: {steps - before} steps"
-
-        before = steps
-        s.observe.put(encode(arm_state(3)))  # a restarted plant: its clock starts again, before the due time
-        await until(lambda: len(s.commands) == 4)
-        assert steps - before == 1, "a restarted plant's first state wakes the loop: it is commanded at once"
+        assert steps - before == 1, f"a burst of states is one step, on the latest: {steps - before} steps"
+        assert len(s.commands) == 2, "and commands nothing before 20 ms of simulated time have passed"
     finally:
         stop.set()
         async with asyncio.timeout(1.0):

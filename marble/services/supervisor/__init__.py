@@ -122,9 +122,8 @@ async def run(config: SupervisorConfig) -> dict[str, object]:
 
 
 async def _policy_loop(sup: Supervisor, stop: asyncio.Event) -> None:
-    """One policy step per due state: the monitor wakes this loop from the bus thread for the first observed state
-    at or after the step's next due time (``step.next_due_t``: 50 a second, of the ~100 states observed), and the
-    step decides. No polling: without states it sleeps until the stop wakes it."""
+    """One policy step per new observed state (~100 Hz): the monitor wakes this loop from the bus thread, and the
+    step decides whether a command is due. No polling: without states it sleeps until the stop wakes it."""
     wake = sup.wake
     wake.open(asyncio.get_running_loop())
     wake.set()  # a state that came before the loop did

@@ -2,8 +2,7 @@
 liveliness.
 
 Bus callbacks only decode and update plain fields (cheap, no asyncio); the supervisor's loop reads them, woken
-by ``on_state`` (called on the bus thread after a new state is stored, when the policy step has something to do
-for it: ``wake_at_t``). Every
+by ``on_state`` (called on the bus thread after each new state is stored). Every
 sample is decoded through the supervisor's boundary: one that fails is counted, reported on the error key and
 dropped, and the last good value stays. Run figures for the report (top speed against the energy bound,
 clearance, collisions of the end-point and of every link, the largest interface force, rejected messages of every
@@ -77,9 +76,6 @@ class Monitor:
         self._took_effect: tuple[T.PlantState | None, T.PlantState] | None = None  # states around the last switch
         self._effect_bound: float | None = None  # the command in force's bound from them, once asked for
         self._took_seq = -1  # the command they are of
-        # the simulated time of the next state the policy step has something to do for (a command is due): the
-        # loop is woken for that one, not for every observed state
-        self.wake_at_t = -math.inf
         self.max_bound = 0.0
         self.bound_violations = 0
         self.min_bound_margin = math.inf
@@ -124,8 +120,7 @@ class Monitor:
         if st is None:
             return
         prev = self.state
-        restarted = prev is not None and st.t_s < prev.t_s
-        if restarted:
+        if prev is not None and st.t_s < prev.t_s:
             # a restarted plant: its arm starts again at q0, a jump no field did. The bounds were computed from the
             # old plant's states, so they say nothing about this one; its own commands get their own bounds.
             with self._lock:
@@ -164,7 +159,7 @@ class Monitor:
         if len(st.q) == self.arm.n:
             q = st.q
             self.links.observe(st.t_s, lambda: self.arm.link_segment_pairs(q), self._link_radii, self.invaders)
-        if self._on_state is not None and (st.t_s >= self.wake_at_t or restarted):
+        if self._on_state is not None:
             self._on_state()
 
     def _bound_where_it_took_effect(self, from_state: BoundFn) -> float:

@@ -134,19 +134,13 @@ def current_target(s: SupervisorState, task: T.TaskCommand | None, p: StepParams
     return p.targets[min(s.target_index, len(p.targets) - 1)]
 
 
-def next_due_t(state: SupervisorState, p: StepParams) -> float:
-    """The simulated time of the first state for which :func:`step` has something to do (a command is due); a
-    state before it returns ``NOTHING`` unless its clock went back (a restarted plant)."""
-    return state.last_cmd_t + p.command_period_s - TIME_EPS_S
-
-
 def step(state: SupervisorState, inputs: StepInputs, p: StepParams) -> tuple[SupervisorState, StepOutput]:
     """One policy step: a command when ``command_period_s`` of simulated time has passed since the last."""
     st = inputs.observed
     if st is None:
         return state, NOTHING
     restarted = st.t_s < state.last_cmd_t  # a restarted plant: its clock starts again
-    if not restarted and st.t_s < next_due_t(state, p):
+    if not restarted and st.t_s - state.last_cmd_t < p.command_period_s - TIME_EPS_S:
         return state, NOTHING
     late_s = inputs.now_s - st.stamp_s
     if late_s > p.stale_state_s:  # the command in force expires (ttl_s) and the axes hold until a current state

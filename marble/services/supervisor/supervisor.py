@@ -162,7 +162,6 @@ class Supervisor:
         m = self.monitor
         inputs = step.StepInputs(m.state, m.invaders, m.deadline, self.client_task, time.time(), time.monotonic())
         self.state, out = step.step(self.state, inputs, self.params)
-        m.wake_at_t = step.next_due_t(self.state, self.params)
         for event in out.events:
             log.info("%s", event)
         if self.state.done:
