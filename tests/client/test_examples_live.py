@@ -32,14 +32,24 @@ VEC = r"\(([-\d.e]+), ([-\d.e]+), ([-\d.e]+)\)"
 @pytest.fixture(scope="module")
 def marble_up(tmp_path_factory: pytest.TempPathFactory) -> Iterator[MarbleUp]:
     up = MarbleUp(tmp_path_factory.mktemp("marble-up"), "--clock", "lockstep", "--scenario", "free")
+    refusals: BoundedQueue[Sample] = BoundedQueue(100_000)
+    watcher = None
     try:
         up.wait_ready(60.0)
+        watcher = open_bus(BusConfig(mode="client", connect=(up.endpoint,)))
+        watcher.subscribe(keys.error(ROBOT), refusals)  # every refusal of the module's run, with its reason
         yield up
         report, out = up.stop()
         assert report["safe_stops"] == 0 and report["restarts"] == 0, f"a safe stop or a restart:\n{out[-2000:]}"
-        assert report["rejected_messages"] == 0, (f"a service refused a message: {report['rejected_by_key']}, "
-                                                f"why: {report['rejected_last_reason']}")
+        reasons = [msgspec.msgpack.decode(s.payload, type=T.ErrorReport).reason for s in refusals.drain()]
+        # Lockstep holds simulated time, not wall time: on a starved machine (a CPU hog beside the tests: 12 in
+        # one module) a command can reach an axis more than its time to live after its stamp, and is dropped as
+        # designed. Anything else is a refusal of what an example or the supervisor sent.
+        other = [r for r in [*reasons, *report["rejected_last_reason"].values()] if "past its time to live" not in r]
+        assert not other, f"a service refused a message: {report['rejected_by_key']}, why: {other[:3]}"
     finally:
+        if watcher is not None:
+            watcher.close()
         up.close()
 
 
