@@ -266,8 +266,9 @@ def check_speed_bound(cmd: T.ImpedanceCommand, bound_mps: float, env: Envelope =
 
 # A damping effort held for one period h takes out rate * h of the motion it damps (rate: the arm's fastest damped
 # mode, ArmModel.damping_rate). Beyond all of it the held effort reverses the motion: above 1 it rings, above 2 it
-# grows. The UR5's last link (~1e-4 kg m^2 about its axis) rang at 1 kHz above a rotational damping of 0.2 N m s/rad,
-# the Panda's (ten times heavier) would from ~5; the envelope's own bounds know no inertia.
+# grows. At 1 kHz the UR5's last link (~1e-4 kg m^2 about its axis) reaches 1 at a rotational damping of ~0.1 N m
+# s/rad and grew at 0.25, the Panda's at ~4.7 and 12 (tests/axis/test_sampled_damping.py); the envelope's own bounds
+# know no inertia.
 MAX_SAMPLED_DAMPING = 1.0
 
 

@@ -1,8 +1,13 @@
 """The supervisor's check that every state's speed stays below the energy bound of the command in force."""
 
+import msgspec
+import numpy as np
+from testkit import arm_state
+
 from marble.messages import types as T
 from marble.messages.codec import encode
 from marble.runtime.bus import Sample
+from marble.services.supervisor import policy
 from marble.services.supervisor.monitor import Monitor
 
 
@@ -73,21 +78,9 @@ def test_a_restarted_plant_is_not_judged_by_the_bounds_of_the_previous_plant():
     assert mon.violations[0]["cmd_seq"] == 41 and mon.violations[0]["state_seq"] == 3
 
 
-def moving_state(seq: int, cmd_seq: int, q: tuple[float, ...], qd: tuple[float, ...]) -> Sample:
-    """A state of the R-R-P arm whose end-point velocity follows from its joints' (v = J(q) qd, by central
-    differences of the forward kinematics)."""
-    import numpy as np
-
-    from marble.robot.arm import arm_model
-
-    kin, h = arm_model("rrp"), 1e-6
-
-    def x_after(dt: float) -> np.ndarray:
-        return np.asarray(kin.fk(tuple(a + dt * b for a, b in zip(q, qd, strict=True))))
-
-    v = tuple(float(c) for c in (x_after(h) - x_after(-h)) / (2 * h))
-    st = T.PlantState(seq=seq, t_s=seq * 1e-3, stamp_s=0.0, q=q, qd=qd, x=tuple(kin.fk(q)), v=v,
-                      f_contact=(0.0, 0.0, 0.0), f_ext=(0.0, 0.0, 0.0), cmd_seq=cmd_seq, tau=(0.0, 0.0, 0.0))
+def moving_state(seq: int, cmd_seq: int, q: tuple[float, float, float], qd: tuple[float, float, float]) -> Sample:
+    """A consistent state of the R-R-P arm (end-point and its velocity from the joints) under command ``cmd_seq``."""
+    st = msgspec.structs.replace(arm_state(seq, q, qd, stamp_s=0.0), cmd_seq=cmd_seq)
     return Sample("marble/arm1/observe", encode(st), "application/msgpack", None)
 
 
@@ -96,10 +89,6 @@ def test_a_command_planned_from_a_late_state_is_judged_by_the_energy_it_took_eff
     past: the arm at rest then, its a-priori bound ~0, while the arm moves by the time the axes take the command.
     Passivity bounds the speed from the energy the command took effect with, so that is the bound the arm is held
     to; a state faster than that is still a violation."""
-    import numpy as np
-
-    from marble.services.supervisor import policy
-
     p = policy.PolicyParams()
     q_rest = (0.0, 0.3, 0.6)
     cmd, planned = policy.reach_command(9, 0.0, p.kin.fk(q_rest), [], np.array(q_rest), np.zeros(3), p)
@@ -120,10 +109,6 @@ def test_a_command_planned_from_a_late_state_is_judged_by_the_energy_it_took_eff
 def test_a_command_back_after_a_fallback_period_is_still_judged_from_its_own_take_over():
     """A period with a reused or braked effort echoes no command (-1). When the command's efforts come back, the
     energy the fallback added is not forgiven: the bound stays the one from the command's own take-over."""
-    import numpy as np
-
-    from marble.services.supervisor import policy
-
     p = policy.PolicyParams()
     q = (0.0, 0.3, 0.6)
     cmd, planned = policy.reach_command(9, 0.0, p.kin.fk(q), [], np.array(q), np.zeros(3), p)

@@ -136,9 +136,10 @@ class Monitor:
             self.max_interface_force = force
         if st.cmd_seq != self.acked_cmd_seq:
             self.acked_cmd_seq = st.cmd_seq
-            if st.cmd_seq >= 0 and st.cmd_seq != self._took_seq:  # a new command (not one back after a fallback:
-                # the energy a reused or braked effort added stays counted against the command's own take-over)
-                # the state before counts only if it is the one just before (not one from before a gap in the states)
+            # a new command takes over here (not one back after a fallback period, -1 in between: the energy a
+            # reused or braked effort added stays counted against the command's own take-over); the state before
+            # counts only if it is the one just before (not one from before a gap in the states)
+            if st.cmd_seq >= 0 and st.cmd_seq != self._took_seq:
                 before = prev if prev is not None and prev.seq == st.seq - 1 else None
                 self._took_seq, self._took_effect, self._effect_bound = st.cmd_seq, (before, st), None
         with self._lock:

@@ -21,7 +21,7 @@ import msgspec
 import numpy as np
 
 from marble.core import arm as arm_model
-from marble.core import fields, impedance, scalar
+from marble.core import fields, impedance
 from marble.messages import types as T
 from marble.messages.convert import to_point_field
 from marble.robot.arm import ArmModel, speed_bound
@@ -230,19 +230,13 @@ def command_bound(cmd: T.ImpedanceCommand, q: np.ndarray, qd: np.ndarray, p: Pol
     """The command's a-priori speed bound from ``(q, qd)``: the axes' own law (marble.robot.arm.speed_bound, on
     the R-R-P arm the plain-float one tested against energy.command_speed_bound), so the supervisor and the axes
     judge a command alike."""
-    return command_bound_from(cmd, p)(tuple(q.tolist()), tuple(qd.tolist()))
+    kin = p.kin
+    return speed_bound(to_point_field(cmd), tuple(q.tolist()), tuple(qd.tolist()), kin, kin.min_end_point_mass())
 
 
 def command_bound_from(cmd: T.ImpedanceCommand, p: PolicyParams) -> Callable[[tuple[float, ...], tuple[float, ...]],
                                                                              float]:
-    """``command_bound`` of ``cmd`` as a function of ``(q, qd)``, for the monitor to judge it from the state it took
-    effect in (the field is compiled at the first call: the monitor rarely makes one)."""
+    """:func:`command_bound` of ``cmd`` as a function of ``(q, qd)``: for the monitor to judge a command from the
+    state it took effect in (called rarely, so the field is compiled at each call, not for every command sent)."""
     kin = p.kin
-    field: list[scalar.PointField] = []
-
-    def bound(q: tuple[float, ...], qd: tuple[float, ...]) -> float:
-        if not field:
-            field.append(to_point_field(cmd))
-        return speed_bound(field[0], q, qd, kin, kin.min_end_point_mass())
-
-    return bound
+    return lambda q, qd: speed_bound(to_point_field(cmd), q, qd, kin, kin.min_end_point_mass())
