@@ -98,11 +98,12 @@ class ArmModel(Protocol):
         """(k,) the links' radii (m)."""
         ...
 
-    def link_hill_efforts(self, q: Joints, hills: Sequence[links.Hill], axis: int | None = None
-                          ) -> tuple[list[float], float]:
+    def link_hill_efforts(self, q: Joints, hills: Sequence[links.Hill], axis: int | None = None,
+                          after_tick: bool = False) -> tuple[list[float], float]:
         """The invaders' hills on every link: efforts ``tau = -d phi_links/dq`` (one per joint; only ``axis``'s
         when given) and ``phi_links`` (J), net of the end-point's own hill (:func:`marble.robot.links.hill_efforts`).
-        ``hills``: a :class:`~marble.core.scalar.PointField`'s ``hills``."""
+        ``hills``: a :class:`~marble.core.scalar.PointField`'s ``hills``. ``after_tick``: this thread's last call
+        was :meth:`tick` or ``pose_tick`` of this ``q``; an arm on pinocchio reads that pass instead of a second."""
         ...
 
 
@@ -210,8 +211,8 @@ class RRPArm:
     def link_radii(self) -> np.ndarray:
         return self._links.radii_m
 
-    def link_hill_efforts(self, q: Joints, hills: Sequence[links.Hill], axis: int | None = None
-                          ) -> tuple[list[float], float]:
+    def link_hill_efforts(self, q: Joints, hills: Sequence[links.Hill], axis: int | None = None,
+                          after_tick: bool = False) -> tuple[list[float], float]:
         points, rows = self._chain(q)
         tau, phi, _ = links.hill_efforts(points, lambda: rows, self._links, hills, axis=axis)
         return tau, phi
@@ -251,10 +252,8 @@ class ChainArm:
                              + sum(max(abs(j.lower), abs(j.upper)) for j in d.joints if j.prismatic))
 
     def tick(self, q: Joints, qd: Joints, axis: int) -> tuple[V3, V3, V3, float]:
-        qa = np.asarray(q, dtype=float)
-        x, v, _, jac = self.robot.kinematics(qa, np.asarray(qd, dtype=float))
-        g = self.robot.gravity(qa)
-        return _v(x), _v(v), (float(jac[0, axis]), float(jac[1, axis]), float(jac[2, axis])), float(g[axis])
+        x, v, _, col, g, _ = self.robot.axis_pass(q, qd, axis)  # one pass, plain floats
+        return x, v, (col[0], col[1], col[2]), g
 
     def gravity_effort(self, q: Joints, axis: int) -> float:
         return float(self.robot.gravity(np.asarray(q, dtype=float))[axis])
@@ -262,12 +261,8 @@ class ChainArm:
     def pose_tick(self, q: Joints, qd: Joints, axis: int) -> tuple[V3, V3, M3, V3, tuple[float, ...], float]:
         """A pose impedance's tick: end-point ``x``, ``v``, rotation ``R`` (world from tip, rows), angular velocity
         ``w`` (world), axis ``axis``'s 6-column ``(J_v, J_w)`` and ``g_i(q)``, from one pinocchio pass."""
-        qa, qda = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
-        x, v, r, jac = self.robot.kinematics(qa, qda)
-        w = jac[3:] @ qda
-        g = self.robot.gravity(qa)
-        rows = (_v(r[0]), _v(r[1]), _v(r[2]))
-        return _v(x), _v(v), rows, _v(w), tuple(float(c) for c in jac[:, axis]), float(g[axis])
+        x, v, w, col, g, r = self.robot.axis_pass(q, qd, axis)
+        return x, v, (_v(r[0]), _v(r[1]), _v(r[2])), w, col, g
 
     def null_space_effort(self, q: Joints, tau0: np.ndarray) -> np.ndarray:
         """``(I - J^T Lambda J M^-1) tau0``: the part of the joint efforts ``tau0`` that exerts no force and no
@@ -353,9 +348,9 @@ class ChainArm:
     def link_radii(self) -> np.ndarray:
         return links.robot_links(self.robot).radii_m
 
-    def link_hill_efforts(self, q: Joints, hills: Sequence[links.Hill], axis: int | None = None
-                          ) -> tuple[list[float], float]:
-        points, jacobian = self.robot.origin_points(np.asarray(q, dtype=float))
+    def link_hill_efforts(self, q: Joints, hills: Sequence[links.Hill], axis: int | None = None,
+                          after_tick: bool = False) -> tuple[list[float], float]:
+        points, jacobian = self.robot.origin_points(np.asarray(q, dtype=float), computed=after_tick)
         tau, phi, _ = links.hill_efforts(points, jacobian, links.robot_links(self.robot), hills, axis=axis)
         return tau, phi
 

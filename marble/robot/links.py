@@ -69,9 +69,11 @@ class Links:
     n: int
     links: tuple[Link, ...]
     table: tuple[tuple[int, int, int, float], ...] = field(init=False, repr=False)  # the hot loop's plain tuples
+    radius_max_m: float = field(init=False, repr=False)  # the thickest link's radius
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "table", tuple((lk.start, lk.columns, lk.extra, lk.radius_m) for lk in self.links))
+        object.__setattr__(self, "radius_max_m", max((lk.radius_m for lk in self.links), default=0.0))
 
     @property
     def radii_m(self) -> np.ndarray:
@@ -126,8 +128,17 @@ def hill_efforts(points: Sequence[Sequence[float]], world_jacobian: Callable[[],
     near: list[tuple[float, float, float]] = []
     rows: Sequence[Sequence[float]] | None = None
     lo, hi = (0, n) if axis is None else (axis, axis + 1)
+    if not hills:
+        return tau, phi, near
+    # the box around the chain's points holds every link's segment and the end-point: a hill whose enlarged range
+    # does not reach the box reaches nothing (exactly: u <= 0 for every link), and costs no pass over the links
+    xs, ys, zs = zip(*points, strict=True)
+    x_lo, x_hi, y_lo, y_hi, z_lo, z_hi = min(xs), max(xs), min(ys), max(ys), min(zs), max(zs)
     for cx, cy, cz, h, r2 in hills:
         big_r = math.sqrt(r2)
+        m = big_r + links.radius_max_m
+        if cx < x_lo - m or cx > x_hi + m or cy < y_lo - m or cy > y_hi + m or cz < z_lo - m or cz > z_hi + m:
+            continue
         for start, columns, extra, rho in links.table:
             a, b = points[start], points[start + 1]
             ax, ay, az = a[0], a[1], a[2]

@@ -12,7 +12,7 @@ angular velocity (world axes). Column ``i`` is what axis ``i`` needs for ``tau_i
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from functools import cached_property
 
 import numpy as np
@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from marble.robot.description import Description
 
 Vec = NDArray[np.float64]
+V3 = tuple[float, float, float]
 GRAVITY_MPS2 = 9.81
 _WORLD = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
 
@@ -96,6 +97,30 @@ class Robot:
         f = data.oMf[self.tip_frame]
         return f.translation.copy(), jac[:3] @ np.asarray(qd, dtype=float), f.rotation.copy(), jac
 
+    def axis_pass(self, q: Sequence[float] | Vec, qd: Sequence[float] | Vec, axis: int
+                  ) -> tuple[V3, V3, V3, tuple[float, ...], float, list[list[float]]]:
+        """All one axis's tick needs, from one pinocchio pass, as plain floats: the end-point's position, linear
+        and angular velocity (world), axis ``axis``'s 6-column ``(J_v, J_w)`` of the end-point Jacobian (as
+        :meth:`jacobian`'s), ``g_axis(q)`` and the end-point's rotation (rows, world from tip).
+
+        The pass is :meth:`origin_points`'s (the chain's world Jacobian ``data.J``, whose column ``i`` is joint
+        ``i``'s spatial motion at the world origin ``(v_O, w)``; the end-point ``p`` moves with ``v_O + w x p``):
+        right after it, ``origin_points(q, computed=True)`` reads the same work data without a second pass. About
+        11 us for the Panda, against 16 us for :meth:`kinematics` and :meth:`gravity` (``benchmarks/axis_effort.py``).
+        """
+        m, data = self.model, self.data
+        qa = np.array(q, dtype=float)
+        pin.computeJointJacobians(m, data, qa)  # also the forward kinematics
+        tip = pin.updateFramePlacement(m, data, self.tip_frame)
+        g = float(pin.computeGeneralizedGravity(m, data, qa)[axis])  # (leaves data.J as it is)
+        jw = data.J
+        vx, vy, vz, wx, wy, wz = (jw @ np.array(qd, dtype=float)).tolist()
+        px, py, pz = tip.translation.tolist()
+        cx, cy, cz, cwx, cwy, cwz = jw[:, axis].tolist()
+        return ((px, py, pz), (vx + wy * pz - wz * py, vy + wz * px - wx * pz, vz + wx * py - wy * px),
+                (wx, wy, wz), (cx + cwy * pz - cwz * py, cy + cwz * px - cwx * pz, cz + cwx * py - cwy * px,
+                               cwx, cwy, cwz), g, tip.rotation.tolist())
+
     def joint_origins(self, q: Vec) -> Vec:
         """(N+2)x3 points along the chain, world: the base, each joint's origin, the end-point (for capsules)."""
         x, _ = self.pose(q)
@@ -153,13 +178,16 @@ class Robot:
         jac *= self._moves  # only the joints at or before a point's body move it
         return pts, jac
 
-    def origin_points(self, q: Vec) -> tuple[list[list[float]], Callable[[], list[list[float]]]]:
+    def origin_points(self, q: Vec, computed: bool = False
+                      ) -> tuple[list[list[float]], Callable[[], list[list[float]]]]:
         """The points of :meth:`joint_origins` as plain floats, and a reader of the chain's 6xN WORLD Jacobian
         (rows; column ``i`` is joint ``i``'s spatial motion at the world origin, ``(v_O, w)``) from the same pass:
-        what :func:`marble.robot.links.hill_efforts` needs, the Jacobian read only if some hill reaches a link."""
+        what :func:`marble.robot.links.hill_efforts` needs, the Jacobian read only if some hill reaches a link.
+        ``computed``: this thread's last pinocchio call was :meth:`axis_pass` of this ``q`` (its pass is reused)."""
         m, data = self.model, self.data
-        pin.computeJointJacobians(m, data, np.asarray(q, dtype=float))
-        pin.updateFramePlacement(m, data, self.tip_frame)
+        if not computed:
+            pin.computeJointJacobians(m, data, np.asarray(q, dtype=float))
+            pin.updateFramePlacement(m, data, self.tip_frame)
         return [v.tolist() for v in self._origin_views()], data.J.tolist
 
     def _origin_views(self) -> list[Vec]:

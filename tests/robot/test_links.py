@@ -138,3 +138,24 @@ def test_the_plain_segment_pairs_are_the_link_segments(model):
             q[2] = 0.6  # the boom's length, within its stroke
         pairs = arm.link_segment_pairs(q)
         assert np.allclose(np.array(pairs, dtype=float), arm.link_segments(q), atol=1e-12)
+
+
+@pytest.mark.parametrize("model", ["panda", "ur5"])
+def test_hills_near_and_far_act_as_the_vectorised_reference_says(model):
+    """Near the arm, at the edge of its reach and far beyond it: the plain floats (which pass over the links only
+    for a hill that reaches the box around the chain) and the numpy reference give the same efforts and potential."""
+    r = robot.load(model)
+    far = 0
+    for _ in range(12):
+        q = pose(r)
+        pts = r.joint_origins(q)
+        hills = []
+        for _ in range(4):
+            c = pts[RNG.integers(len(pts))] + RNG.normal(0.0, RNG.choice([0.05, 0.3, 1.0]), 3)
+            hills.append((*map(float, c), float(RNG.uniform(2.0, 30.0)), float(RNG.uniform(0.05, 0.25)) ** 2))
+        tau, phi, _ = links.link_hill_efforts(r, q, hills)
+        tau_np, phi_np = links.link_hill_efforts_np(r, q, hills)
+        assert np.allclose(tau, tau_np, atol=1e-10) and abs(phi - phi_np) < 1e-10, f"{model}: plain floats = numpy"
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        far += sum(bool(np.any((np.array(h[:3]) < lo - 0.6) | (np.array(h[:3]) > hi + 0.6))) for h in hills)
+    assert far >= 5, "some hills were far beyond the chain's box"

@@ -186,7 +186,8 @@ def _step_one(active: ActiveCommand | None, q: tuple[float, ...], qd: tuple[floa
         limit, seq = params.kin.effort_limit[params.axis], -1
     tau = j[0] * force[0] + j[1] * force[1] + j[2] * force[2]
     if valid and params.whole_arm and active.field.hills:  # type: ignore[union-attr]
-        tau += params.kin.link_hill_efforts(q, active.field.hills, params.axis)[0][params.axis]  # type: ignore[union-attr]
+        tau += params.kin.link_hill_efforts(q, active.field.hills, params.axis,  # type: ignore[union-attr]
+                                           after_tick=True)[0][params.axis]
     if params.gravity_compensation:
         tau += g
     if not math.isfinite(tau):  # never hand the plant a NaN: brake instead
@@ -220,7 +221,7 @@ def _pose_step(active: ActiveCommand, pose: Pose, q: tuple[float, ...], qd: tupl
     mz -= c[6] * w[0] + c[7] * w[1] + c[8] * w[2]
     tau = (j[0] * force[0] + j[1] * force[1] + j[2] * force[2]) + (j[3] * mx + j[4] * my + j[5] * mz)
     if params.whole_arm and active.field.hills:
-        tau += kin.link_hill_efforts(q, active.field.hills, params.axis)[0][params.axis]
+        tau += kin.link_hill_efforts(q, active.field.hills, params.axis, after_tick=True)[0][params.axis]
     if pose.posture is not None or pose.posture_damping:
         qa, qda = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
         target = qa if pose.posture is None else np.asarray(pose.posture)
