@@ -125,3 +125,26 @@ def test_a_process_of_several_axes_sends_its_efforts_batched_and_a_single_axis_e
     assert single.workers[0]._pub.realtime, "one axis per process: express, as it always was"
     group.close()
     single.close()
+
+
+def test_a_process_of_several_axes_takes_each_state_once_and_reports_a_state_it_cannot_use_once():
+    """One state subscription for the group (G would cost G deliveries and decodes of every state); a state of
+    another arm's number of axes is reported once, on the first axis's error key, and no axis answers it."""
+    net = MemoryNetwork()
+    group = AxisGroup(AxisConfig(axis=0, group=3), net.bus())
+    plant = Plant(net)
+    errors: list[T.ErrorReport] = []
+    reports = Decoder(T.ErrorReport)
+    plant.bus.subscribe(keys.error(ROBOT), lambda s: errors.append(reports.decode(s.payload)))
+    state_subs = [s for s in net._subs if s.pattern == tuple(keys.state(ROBOT).split("/"))]
+    assert len(state_subs) == 1, f"one subscription to the states for 3 axes, not {len(state_subs)}"
+    plant.drive()
+    assert len(plant.efforts) == 3, "and every axis answers from it"
+    plant.efforts.clear()
+    wrong = T.PlantState(seq=43, t_s=0.043, stamp_s=time.time(), q=(0.1,) * 7, qd=(0.0,) * 7, x=(0.5, 0.0, 0.7),
+                         v=(0.0, 0.0, 0.0), tau=(0.0,) * 7)
+    plant.bus.publisher(keys.state(ROBOT)).put(encode(wrong))
+    assert plant.efforts == {}, "no axis answers a state of 7 axes for an arm of 3"
+    assert [(e.service, e.seq) for e in errors] == [("axis0", 43)], f"reported once, by axis0: {errors}"
+    assert "start it for the same model" in errors[0].reason
+    group.close()

@@ -164,9 +164,11 @@ class _FaultInjector:
 class AxisWorker:
     """The shell around :func:`marble.services.axis.step.step`: holds the active command, answers states."""
 
-    def __init__(self, config: AxisConfig, shell: ServiceShell, *, express: bool = True) -> None:
+    def __init__(self, config: AxisConfig, shell: ServiceShell, *, express: bool = True,
+                 subscribe_states: bool = True) -> None:
         """``express``: send each effort at once as a real-time message (one axis a process); else in the bus's
-        ordinary batches (several axes in one process: :class:`AxisGroup` says why)."""
+        ordinary batches (several axes in one process: :class:`AxisGroup` says why). ``subscribe_states=False``:
+        the states come through :meth:`answer` from the caller's own subscription (an :class:`AxisGroup`'s one)."""
         self.params = AxisParams(axis=config.axis, arm=config.arm, model=config.model)
         self.kin = self.params.kin
         self.config = config
@@ -195,10 +197,9 @@ class AxisWorker:
         self._states = HotDecoder(shell.boundary, T.PlantState)
         self._pub = shell.bus.publisher(keys.effort(shell.robot, config.axis), realtime=express)
         self._cmd_key = keys.impedance(shell.robot)
-        self._subs = [
-            shell.bus.subscribe(self._cmd_key, self.on_command),
-            shell.bus.subscribe(keys.state(shell.robot), self.on_state, realtime=True),
-        ]
+        self._subs = [shell.bus.subscribe(self._cmd_key, self.on_command)]
+        if subscribe_states:
+            self._subs.append(shell.bus.subscribe(keys.state(shell.robot), self.on_state, realtime=True))
 
     def on_command(self, sample: Sample) -> None:
         """On zenoh, a thread of its own (not the one that answers states); a bus that delivers both on one thread
@@ -293,14 +294,26 @@ class AxisWorker:
 
     def on_state(self, sample: Sample) -> None:
         t0 = time.perf_counter()
+        state = self.decode_state(sample)
+        if state is not None:
+            self.answer(state, t0)
+
+    def decode_state(self, sample: Sample) -> T.PlantState | None:
+        """The state in ``sample``, or ``None`` (reported on this axis's error key): not a PlantState, or not of
+        this worker's number of axes."""
         state = self._states.decode(sample.key, sample.payload, sample.encoding)
         if state is None:
-            return
+            return None
         if len(state.q) != self.kin.n:  # the contract carries N axes (q, qd and tau alike: the decoder checks)
             self.shell.boundary.reject(sample.key, f"state of {len(state.q)} axes, but this worker drives the "
                                                    f"{self.kin.n} axes of {self.kin.name}: start it for the same "
                                                    "model as the plant (--model)", state.seq)
-            return
+            return None
+        return state
+
+    def answer(self, state: T.PlantState, t0: float) -> None:
+        """This axis's effort for ``state`` (decoded and checked: :meth:`decode_state`), sent on its own key;
+        ``t0``: ``perf_counter()`` when the work for it began (the effort's ``compute_us`` counts from there)."""
         prev = self._state
         if prev is not None and state.seq == prev.seq + 1:
             self._period_s = state.t_s - prev.t_s
@@ -365,6 +378,11 @@ class AxisGroup:
     :class:`AxisWorker`; one bus (``bus``, or the one the first shell opens: after its scheduling is set, so the
     bus's threads inherit it, and closed last). One stop event for all: a signal stops every axis.
 
+    One state subscription for the G axes: each state is delivered and decoded once, then every axis computes its
+    own effort from its own kinematics (:meth:`AxisWorker.answer`) and sends it on its own key, in turn. A state
+    the group cannot use is reported once, on the first axis's error key. (G subscriptions cost G deliveries of
+    every state through zenoh and G decodes.)
+
     With several axes the efforts go out in the bus's ordinary batches, not as express real-time messages: the
     axes answer a state one after another on zenoh's network thread, which sends nothing until they are done. With
     zenoh's default queue of two express messages per link the third effort waited out the drop timeout (1 ms) and
@@ -386,13 +404,27 @@ class AxisGroup:
                 bus = shell.bus
                 self.shells.append(shell)
                 worker = AxisWorker(dataclasses.replace(config, axis=axis, group=1), shell,
-                                    express=config.group == 1)
+                                    express=config.group == 1, subscribe_states=config.group == 1)
                 shell.model, shell.axes = worker.kin.name, worker.kin.n
                 self.workers.append(worker)
+            self._states = None
+            if config.group > 1:
+                first = self.shells[0]
+                self._states = first.bus.subscribe(keys.state(first.robot), self.on_state, realtime=True)
         except BaseException:
             self.close()
             raise
         self.stop = self.shells[0].stop
+
+    def on_state(self, sample: Sample) -> None:
+        """Decode once, answer with every axis of the group in turn."""
+        t0 = time.perf_counter()
+        state = self.workers[0].decode_state(sample)
+        if state is None:
+            return
+        for worker in self.workers:
+            worker.answer(state, t0)
+            t0 = time.perf_counter()
 
     def announce(self) -> None:
         """Every axis's token and ready line (``axis<i> ready ...``): ready once all G have said so."""
@@ -411,6 +443,8 @@ class AxisGroup:
                 shell.publish_health("stopping", "stopped by signal")
 
     def close(self) -> None:
+        if getattr(self, "_states", None) is not None:
+            self._states.close()  # type: ignore[union-attr]
         for worker in self.workers:
             worker.close()
         for shell in reversed(self.shells):  # the first shell's bus (if it opened it) goes last
