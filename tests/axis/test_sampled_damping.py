@@ -113,3 +113,32 @@ def test_an_axis_refuses_a_damping_that_rings_at_the_plant_s_period_and_keeps_th
     finally:
         worker.close()
         shell.close()
+
+
+@pytest.mark.parametrize("states_before", [0, 1])
+def test_a_damping_taken_before_the_plant_s_period_is_known_is_judged_once_it_is_and_withdrawn(states_before):
+    """A command that came before two consecutive states (no period to judge its damping by) is in force at once,
+    judged at the state that gives the period, and, too stiff, withdrawn there (reported; the axis holds)."""
+    reports: list[T.ErrorReport] = []
+    net = MemoryNetwork()
+    shell = ServiceShell(CommonConfig(), "axis5", net.bus())
+    watcher = net.bus()
+    watcher.subscribe(keys.error(shell.robot), lambda s: reports.append(msgspec.msgpack.decode(s.payload,
+                                                                                               type=T.ErrorReport)))
+    worker = AxisWorker(AxisConfig(axis=5, model="ur5"), shell)
+    try:
+        too_stiff, q0, qd0 = wrist_damping("ur5", 3.0)
+        for seq in range(1, states_before + 1):
+            worker.on_state(_state(seq, shell.robot, q0, qd0))
+        worker.take_command(Sample(keys.impedance(shell.robot), encode(too_stiff), "application/msgpack", None))
+        assert worker.shell.cmd_seq == too_stiff.seq, "no period yet: taken"
+        for seq in range(states_before + 1, 3):
+            worker.on_state(_state(seq, shell.robot, q0, qd0))
+        assert worker.shell.cmd_seq == -1 and worker.active is None, "withdrawn at the state that gave the period"
+        assert worker.status()[2]["refused_too_stiff"] == 1.0
+        assert reports and reports[-1].seq == too_stiff.seq and "too stiff" in reports[-1].reason, reports
+        worker.on_state(_state(3, shell.robot, q0, qd0))
+        assert worker.holding, "the axis holds (damping only) from there"
+    finally:
+        worker.close()
+        shell.close()

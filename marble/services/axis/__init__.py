@@ -186,6 +186,7 @@ class AxisWorker:
         self._period_s = 0.0  # the plant's period, from two consecutive states (0: not seen yet)
         self.too_stiff = 0  # commands refused because their damping rings at this period
         self._unchecked: T.ImpedanceCommand | None = None  # accepted before any state: checked at the first one
+        self._undamped: T.ImpedanceCommand | None = None  # accepted before the period was known: checked once it is
         self._last_state_s = -1e9  # monotonic time of the last state answered
         self._slack = threading.Event()  # set right after an effort went out, while a command waits for it
         self._command_waiting = False
@@ -230,6 +231,7 @@ class AxisWorker:
         if state is not None and self._period_s > 0.0 and not self._damping_fits(cmd, active, state):
             return
         self._unchecked = cmd if state is None else None
+        self._undamped = cmd if self._period_s <= 0.0 else None
         # its gains and fields take over over a few periods, when the effort would step (a re-command that moves
         # the target or a hill a little changes the effort a little: at once; so does one taken while holding)
         current = None if self.holding else self.active
@@ -322,6 +324,11 @@ class AxisWorker:
         if self._unchecked is not None:  # rare: a command that arrived before the first state
             cmd, self._unchecked = self._unchecked, None
             if active is not None and active.seq == cmd.seq and not self._within_speed_limit(cmd, active, state):
+                self.active = active = None
+                self.shell.cmd_seq = -1
+        if self._undamped is not None and self._period_s > 0.0:  # rare: the period became known with this state
+            cmd, self._undamped = self._undamped, None
+            if active is not None and active.seq == cmd.seq and not self._damping_fits(cmd, active, state):
                 self.active = active = None
                 self.shell.cmd_seq = -1
         now = time.monotonic()
