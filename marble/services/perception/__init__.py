@@ -7,6 +7,7 @@ Reads ``marble/<robot>/observe`` (for the simulated clock, so lockstep runs repl
 
 from __future__ import annotations
 
+import math
 import threading
 from dataclasses import dataclass, field
 
@@ -53,23 +54,27 @@ def run(config: PerceptionConfig, shell: ServiceShell, stop: threading.Event) ->
         scenario = scenario.placed_for(kin.shoulder, kin.workspace_m())
     latest: Latest[T.PlantState] = Latest()
     decoder = HotDecoder(shell.boundary, T.PlantState)
+    period = 1.0 / config.rate_hz
+    last_t, seq = -1.0, 0
+    due = [-math.inf]  # simulated time of the next publication: the thread sets it, the callback reads it
 
     def on_observe(sample: Sample) -> None:  # decoded at arrival: every bad sample is reported, not just the last
         st = decoder.decode(sample.key, sample.payload, sample.encoding)
-        if st is not None:
+        # the thread is woken only when a publication is due (or the clock went back: a restarted plant), not by
+        # every observed state (~100 a second for ~30 publications)
+        if st is not None and (st.t_s >= due[0] or st.t_s < due[0] - period):
             latest.put(st)
 
-    sub = shell.bus.subscribe(keys.observe(shell.robot), on_observe)
+    sub = shell.bus.subscribe(keys.observe(shell.robot), on_observe, realtime=True)  # microseconds, never blocks
     pub = shell.bus.publisher(keys.invaders(shell.robot))
-    period = 1.0 / config.rate_hz
-    last_t, seq = -1.0, 0
     try:
         while not stop.is_set():
-            state = latest.wait(period)  # wakes with the observed state (~100 Hz), or idles at the rate
+            state = latest.wait(period)  # wakes with a state a publication is due for, or idles at the rate
             t_sim = last_t if state is None else state.t_s
             if seq == 0 or t_sim >= last_t + period or t_sim < last_t:
                 pub.put(encode(invaders_message(scenario, max(t_sim, 0.0), seq, time.time())))
                 last_t, seq = t_sim, seq + 1
+                due[0] = last_t + period
     finally:
         sub.close()
 
