@@ -323,3 +323,20 @@ def test_at_a_low_rate_a_report_full_of_braked_periods_stops_safely_too():
     out = run.at(0.05)
     assert run.state.safe_mode and out.events == ("repeated deadline misses (5 braked periods): safe stop",), \
         "5 of 12 periods braked (42 %): the safe stop"
+
+
+@pytest.mark.parametrize("speed", [1.0, 2.0])
+def test_a_reach_command_among_invaders_is_plain_numbers_any_msgpack_reader_takes(speed):
+    """Hill heights between the envelope's floor and ceiling come from the arm's energy (numpy's floats on the way):
+    the command sent must still hold plain numbers (msgspec refuses numpy's), every field alike."""
+    from marble.messages.codec import Decoder, encode
+    from marble.services.supervisor.policy import PolicyParams, reach_command
+
+    p = PolicyParams()
+    inv = [T.Invader(id=i, position=(0.45, -0.2 + 0.2 * i, 0.7), radius=0.05) for i in range(3)]
+    q, qd = np.array([0.1, 0.35, 0.6]), np.array([0.0, 0.0, speed / 0.6])
+    cmd, _ = reach_command(1, WALL_S, (0.6, 0.0, 0.7), inv, q, qd, p)
+    heights = [h.height for h in cmd.fields if isinstance(h, T.Hill)]
+    assert any(p.hill_min_height_j < h < p.hill_max_height_j for h in heights), f"not at floor or ceiling: {heights}"
+    assert all(type(h) is float for h in heights), [type(h) for h in heights]
+    assert Decoder(T.ImpedanceCommand).decode(encode(cmd)) == cmd

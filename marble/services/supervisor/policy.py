@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import msgspec
 import numpy as np
 
 from marble.core import arm as arm_model
-from marble.core import fields, impedance
+from marble.core import impedance, scalar
 from marble.messages import types as T
 from marble.messages.convert import to_point_field
 from marble.robot.arm import ArmModel, speed_bound
@@ -43,10 +43,12 @@ class PolicyParams:
     safe_damping_ns_per_m: float = 60.0
     ttl_s: float = 0.25
 
-    @property
-    def kin(self) -> ArmModel:
-        """The robot's model (one per process and model)."""
-        return model_of(self.model, self.arm)
+    kin: ArmModel = field(init=False, repr=False, compare=False)  # the robot's model, resolved once
+
+    def __post_init__(self) -> None:
+        # (one per process and model; resolved here, not per use: the cache's key hashes the arm's parameters,
+        # ~5 us, four times per reach command)
+        object.__setattr__(self, "kin", model_of(self.model, self.arm))
 
 
 REACH_FMAX_STEPS = 12  # 0.8^12 = 7 % of the valley's pull at the least
@@ -79,9 +81,8 @@ def reach_damping(q: np.ndarray, p: PolicyParams, force_tol: float, position_tol
 def hill_height(available_j: float, radius_m: float, range_m: float, p: PolicyParams) -> float:
     """Height ``h`` with ``h (1 - r^2/R^2)^3 = factor * E`` (clipped to the envelope)."""
     shape = (1.0 - (radius_m / range_m) ** 2) ** 3
-    return float(
-        np.clip(p.hill_energy_factor * max(available_j, 0.0) / shape, p.hill_min_height_j, p.hill_max_height_j)
-    )
+    h = p.hill_energy_factor * max(available_j, 0.0) / shape
+    return float(min(max(h, p.hill_min_height_j), p.hill_max_height_j))
 
 
 def hills_for(invaders: list[T.Invader], available_j: float, p: PolicyParams) -> list[T.Component]:
@@ -113,7 +114,7 @@ def reach_command(
     end-point direction lets the same energy become more speed) reaches more slowly instead of stopping. The
     R-R-P arm's demo reaches never need it."""
     kin = p.kin
-    x = np.array(kin.fk(q))
+    x = kin.fk(q)
     kinetic = kin.kinetic_energy(q, qd)
     if damping_override is not None:
         b = np.eye(3) * damping_override
@@ -122,7 +123,9 @@ def reach_command(
     fmax = p.valley_fmax_n
     for _ in range(REACH_FMAX_STEPS + 1):
         valley = T.Valley(centre=target, k=p.valley_k_n_per_m, fmax=fmax)
-        phi_valley = float(fields.potential(fields.valley(np.asarray(target), valley.k, valley.fmax), x))
+        phi_valley = scalar.potential(scalar.PointField(springs=(), valleys=((*target, valley.k, valley.fmax),),
+                                                        hills=(), walls=(), uniform=(0.0, 0.0, 0.0), n_components=1,
+                                                        vector=None), x)  # plain floats: one point
         comps: list[T.Component] = [valley, *hills_for(invaders, kinetic + phi_valley, p)]
         cmd = T.ImpedanceCommand(
             seq=seq, stamp_s=stamp_s, ttl_s=p.ttl_s, x0=target, damping=_mat(b), fields=comps, label=label
