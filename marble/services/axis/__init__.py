@@ -18,8 +18,8 @@ the slack before the next state (it then applies from the state after that: at m
 
 Topology: one process per axis by default. :class:`AxisGroup` (``--axes G``; ``marble up --axes-per-worker G``)
 serves G consecutive axes in one process for a machine with fewer cores than axes: each axis keeps its own
-:class:`AxisWorker` (its own kinematics, step, state subscription and effort key) and its own shell (name,
-liveliness token, health, error boundary); only the zenoh session is shared.
+:class:`AxisWorker` (its own kinematics, step and effort key) and its own shell (name, liveliness token, health,
+error boundary); the zenoh session and the state subscription (one delivery and decode per state) are shared.
 
 Fault injection for tests (:class:`AxisFault`, off by default): drop or delay a fraction of the efforts for a
 while, to exercise the plant's deadline monitoring and the supervisor's safe stop.
