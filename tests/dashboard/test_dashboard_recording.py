@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -114,7 +116,14 @@ def test_mode_log_shows_the_supervisors_mode(invader_recording):
     lines = [t[0] for t in texts]
     assert any(line.startswith("supervisor: ok (reach, target 1/5") for line in lines), lines
     axis_lines = [line for line in lines if line.startswith("axis")]
-    assert len(axis_lines) <= 9, f"axes log status changes only, not every command: {axis_lines}"
+    # a status change only, not every command (the run sends ~400): each axis's consecutive lines differ in
+    # status (holding -> ok -> stopping). A stall of the machine longer than a command's ttl (this VM's 50-250 ms
+    # stalls, docs/performance.md; seen once in CI: command 248 expired, then 249 taken) adds holding -> ok.
+    for axis in ("axis0", "axis1", "axis2"):
+        statuses = [line.split(": ", 1)[1].split(" ", 1)[0] for line in axis_lines if line.startswith(axis + ":")]
+        assert statuses[:2] == ["holding", "ok"] and statuses[-1] == "stopping", (axis, statuses)
+        assert all(a != b for a, b in itertools.pairwise(statuses)), f"{axis} logs status changes only: {axis_lines}"
+    assert len(axis_lines) <= 3 * 9, f"a few status changes, not every command: {axis_lines}"
 
 
 def test_deadline_series_are_the_published_reports_per_axis(invader_recording):
