@@ -143,13 +143,16 @@ class BusConfig:
             usrpwd.update(user=self.user, password=self.password)
         if self.users_file is not None:
             usrpwd["dictionary_file"] = self.users_file
-        gossip: dict[str, Any] = {"enabled": True, "multihop": False}
+        # Only the greater zid of two peers dials the other. Two peers that dial each other at once hold two links
+        # in one transport: with logins on they may end with no link at all (zenoh issue #2577; measured: 6 of 34
+        # joins, none healed within 30 s; 0 of 36 with one dialer), and a lease that expires on one side only (a
+        # process stalled past the lease) can leave the transport split for good: the other side's data no longer
+        # routed to it (zenoh issue #2806; seen here as a peer that never heard the supervisor again after a
+        # partition healed).
+        gossip: dict[str, Any] = {"enabled": True, "multihop": False,
+                                  "autoconnect_strategy": {"peer": {"to_router": "always", "to_peer": "greater-zid"}}}
         if usrpwd:
             transport["auth"] = {"usrpwd": usrpwd}
-            # Two peers that dial each other at once with logins on may end with no link at all (zenoh
-            # issue #2577; measured: 6 of 34 joins, none healed within 30 s). Only the greater zid dials
-            # (0 of 36 failed).
-            gossip["autoconnect_strategy"] = {"peer": {"to_router": "always", "to_peer": "greater-zid"}}
         if self.tls:
             # The same certificate for both ends of a link: the common name is the role either way.
             link["protocols"] = ["tls"]

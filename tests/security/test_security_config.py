@@ -44,7 +44,8 @@ def test_the_default_configuration_has_no_authentication_tls_or_acl(clean_env: p
     assert "auth" not in rendered["transport"], "no login unless asked for"
     assert set(rendered["transport"]["link"]) == {"tx"}, "no tls settings or protocol whitelist unless asked for"
     assert rendered["listen"]["endpoints"] == ["tcp/127.0.0.1:0"], "peers still listen on plain tcp by default"
-    assert rendered["scouting"]["gossip"] == {"enabled": True, "multihop": False}
+    assert rendered["scouting"]["gossip"] == {"enabled": True, "multihop": False, "autoconnect_strategy": {
+        "peer": {"to_router": "always", "to_peer": "greater-zid"}}}, "one dialer per pair of peers, logins or not"
     assert json.loads(zenoh_config(BusConfig()).get_json("access_control"))["enabled"] is False
 
 
