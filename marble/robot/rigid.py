@@ -105,8 +105,8 @@ class Robot:
 
         The pass is :meth:`origin_points`'s (the chain's world Jacobian ``data.J``, whose column ``i`` is joint
         ``i``'s spatial motion at the world origin ``(v_O, w)``; the end-point ``p`` moves with ``v_O + w x p``):
-        right after it, ``origin_points(q, computed=True)`` reads the same work data without a second pass. About
-        11 us for the Panda, against 16 us for :meth:`kinematics` and :meth:`gravity` (``benchmarks/axis_effort.py``).
+        right after it, ``origin_points(q, computed=True)`` reads the same work data without a second pass
+        (``benchmarks/axis_effort.py``: 11.6 us for the Panda, 12.1 us by :meth:`kinematics` and :meth:`gravity`).
         """
         m, data = self.model, self.data
         qa = np.array(q, dtype=float)

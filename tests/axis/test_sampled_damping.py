@@ -5,6 +5,7 @@ envelope allows, from the arm's own inertia at its pose (``ArmModel.damping_rate
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
 
 import msgspec
 import numpy as np
@@ -87,58 +88,56 @@ def _state(seq: int, robot_name: str, q: tuple[float, ...], qd: tuple[float, ...
     return Sample(keys.state(robot_name), encode(st), "application/msgpack", None)
 
 
-def test_an_axis_refuses_a_damping_that_rings_at_the_plant_s_period_and_keeps_the_command_in_force():
+@pytest.fixture
+def wrist_worker() -> Iterator[tuple[AxisWorker, list[T.ErrorReport]]]:
+    """The UR5's wrist axis (axis 5) on an in-memory bus, and the error reports it publishes."""
     reports: list[T.ErrorReport] = []
     net = MemoryNetwork()
     shell = ServiceShell(CommonConfig(), "axis5", net.bus())
-    watcher = net.bus()
-    watcher.subscribe(keys.error(shell.robot), lambda s: reports.append(msgspec.msgpack.decode(s.payload,
-                                                                                               type=T.ErrorReport)))
+    net.bus().subscribe(keys.error(shell.robot), lambda s: reports.append(msgspec.msgpack.decode(
+        s.payload, type=T.ErrorReport)))
     worker = AxisWorker(AxisConfig(axis=5, model="ur5"), shell)
-    try:
-        fits, q0, qd0 = wrist_damping("ur5", 0.5)
-        too_stiff, _, _ = wrist_damping("ur5", 3.0)
-        too_stiff = msgspec.structs.replace(too_stiff, seq=2)
-        for seq in (1, 2):  # two consecutive states: the plant's period
-            worker.on_state(_state(seq, shell.robot, q0, qd0))
-        worker.take_command(Sample(keys.impedance(shell.robot), encode(fits), "application/msgpack", None))
-        assert worker.shell.cmd_seq == 1, f"a damping within the limit is taken: {reports}"
-        worker.take_command(Sample(keys.impedance(shell.robot), encode(too_stiff), "application/msgpack", None))
-        assert worker.shell.cmd_seq == 1, "the command in force stays"
-        assert worker.status()[2]["refused_too_stiff"] == 1.0
-        assert reports and reports[-1].seq == 2, reports
-        why = reports[-1].reason
-        assert "too stiff for the loop's period" in why and "3 of it per 1 ms period" in why, why
-        assert "by 0.33 or less" in why, "it says how much to scale the damping by"
-    finally:
-        worker.close()
-        shell.close()
+    yield worker, reports
+    worker.close()
+    shell.close()
+
+
+def test_an_axis_refuses_a_damping_that_rings_at_the_plant_s_period_and_keeps_the_command_in_force(
+        wrist_worker):
+    worker, reports = wrist_worker
+    shell = worker.shell
+    fits, q0, qd0 = wrist_damping("ur5", 0.5)
+    too_stiff, _, _ = wrist_damping("ur5", 3.0)
+    too_stiff = msgspec.structs.replace(too_stiff, seq=2)
+    for seq in (1, 2):  # two consecutive states: the plant's period
+        worker.on_state(_state(seq, shell.robot, q0, qd0))
+    worker.take_command(Sample(keys.impedance(shell.robot), encode(fits), "application/msgpack", None))
+    assert worker.shell.cmd_seq == 1, f"a damping within the limit is taken: {reports}"
+    worker.take_command(Sample(keys.impedance(shell.robot), encode(too_stiff), "application/msgpack", None))
+    assert worker.shell.cmd_seq == 1, "the command in force stays"
+    assert worker.status()[2]["refused_too_stiff"] == 1.0
+    assert reports and reports[-1].seq == 2, reports
+    why = reports[-1].reason
+    assert "too stiff for the loop's period" in why and "3 of it per 1 ms period" in why, why
+    assert "by 0.33 or less" in why, "it says how much to scale the damping by"
 
 
 @pytest.mark.parametrize("states_before", [0, 1])
-def test_a_damping_taken_before_the_plant_s_period_is_known_is_judged_once_it_is_and_withdrawn(states_before):
+def test_a_damping_taken_before_the_plant_s_period_is_known_is_judged_once_it_is_and_withdrawn(
+        states_before, wrist_worker):
     """A command that came before two consecutive states (no period to judge its damping by) is in force at once,
     judged at the state that gives the period, and, too stiff, withdrawn there (reported; the axis holds)."""
-    reports: list[T.ErrorReport] = []
-    net = MemoryNetwork()
-    shell = ServiceShell(CommonConfig(), "axis5", net.bus())
-    watcher = net.bus()
-    watcher.subscribe(keys.error(shell.robot), lambda s: reports.append(msgspec.msgpack.decode(s.payload,
-                                                                                               type=T.ErrorReport)))
-    worker = AxisWorker(AxisConfig(axis=5, model="ur5"), shell)
-    try:
-        too_stiff, q0, qd0 = wrist_damping("ur5", 3.0)
-        for seq in range(1, states_before + 1):
-            worker.on_state(_state(seq, shell.robot, q0, qd0))
-        worker.take_command(Sample(keys.impedance(shell.robot), encode(too_stiff), "application/msgpack", None))
-        assert worker.shell.cmd_seq == too_stiff.seq, "no period yet: taken"
-        for seq in range(states_before + 1, 3):
-            worker.on_state(_state(seq, shell.robot, q0, qd0))
-        assert worker.shell.cmd_seq == -1 and worker.active is None, "withdrawn at the state that gave the period"
-        assert worker.status()[2]["refused_too_stiff"] == 1.0
-        assert reports and reports[-1].seq == too_stiff.seq and "too stiff" in reports[-1].reason, reports
-        worker.on_state(_state(3, shell.robot, q0, qd0))
-        assert worker.holding, "the axis holds (damping only) from there"
-    finally:
-        worker.close()
-        shell.close()
+    worker, reports = wrist_worker
+    shell = worker.shell
+    too_stiff, q0, qd0 = wrist_damping("ur5", 3.0)
+    for seq in range(1, states_before + 1):
+        worker.on_state(_state(seq, shell.robot, q0, qd0))
+    worker.take_command(Sample(keys.impedance(shell.robot), encode(too_stiff), "application/msgpack", None))
+    assert worker.shell.cmd_seq == too_stiff.seq, "no period yet: taken"
+    for seq in range(states_before + 1, 3):
+        worker.on_state(_state(seq, shell.robot, q0, qd0))
+    assert worker.shell.cmd_seq == -1 and worker.active is None, "withdrawn at the state that gave the period"
+    assert worker.status()[2]["refused_too_stiff"] == 1.0
+    assert reports and reports[-1].seq == too_stiff.seq and "too stiff" in reports[-1].reason, reports
+    worker.on_state(_state(3, shell.robot, q0, qd0))
+    assert worker.holding, "the axis holds (damping only) from there"

@@ -12,8 +12,10 @@ from testkit import arm_state
 
 from marble.core import arm
 from marble.messages import types as T
+from marble.messages.codec import Decoder, encode
 from marble.messages.validate import Envelope
 from marble.services.supervisor import SupervisorConfig
+from marble.services.supervisor.policy import PolicyParams, reach_command
 from marble.services.supervisor.step import STALE_STATE_S, StepInputs, StepOutput, SupervisorState, step
 from marble.services.supervisor.supervisor import step_params
 
@@ -329,9 +331,6 @@ def test_at_a_low_rate_a_report_full_of_braked_periods_stops_safely_too():
 def test_a_reach_command_among_invaders_is_plain_numbers_any_msgpack_reader_takes(speed):
     """Hill heights between the envelope's floor and ceiling come from the arm's energy (numpy's floats on the way):
     the command sent must still hold plain numbers (msgspec refuses numpy's), every field alike."""
-    from marble.messages.codec import Decoder, encode
-    from marble.services.supervisor.policy import PolicyParams, reach_command
-
     p = PolicyParams()
     inv = [T.Invader(id=i, position=(0.45, -0.2 + 0.2 * i, 0.7), radius=0.05) for i in range(3)]
     q, qd = np.array([0.1, 0.35, 0.6]), np.array([0.0, 0.0, speed / 0.6])

@@ -54,7 +54,7 @@ from marble.messages.validate import (
 )
 from marble.robot import DEFAULT_MODEL
 from marble.robot.arm import speed_bound
-from marble.runtime.bus import Bus, Sample
+from marble.runtime.bus import Bus, Sample, Subscription
 from marble.runtime.service import HEALTH_PERIOD_S, CommonConfig, ServiceShell, handle_stop_signals
 from marble.services.axis.envelope import Limiter
 from marble.services.axis.step import (
@@ -403,6 +403,7 @@ class AxisGroup:
             raise ValueError(f"an axis process serves at least one axis, not {config.group}")
         self.shells: list[ServiceShell] = []
         self.workers: list[AxisWorker] = []
+        self._states: Subscription | None = None  # the group's one state subscription (G > 1)
         try:
             for axis in range(config.axis, config.axis + config.group):
                 shell = ServiceShell(config.common, f"axis{axis}", bus)
@@ -414,7 +415,6 @@ class AxisGroup:
                                     express=config.group == 1, subscribe_states=config.group == 1)
                 shell.model, shell.axes = worker.kin.name, worker.kin.n
                 self.workers.append(worker)
-            self._states = None
             if config.group > 1:
                 first = self.shells[0]
                 self._states = first.bus.subscribe(keys.state(first.robot), self.on_state, realtime=True)
@@ -450,8 +450,8 @@ class AxisGroup:
                 shell.publish_health("stopping", "stopped by signal")
 
     def close(self) -> None:
-        if getattr(self, "_states", None) is not None:
-            self._states.close()  # type: ignore[union-attr]
+        if self._states is not None:
+            self._states.close()
         for worker in self.workers:
             worker.close()
         for shell in reversed(self.shells):  # the first shell's bus (if it opened it) goes last
