@@ -206,6 +206,7 @@ def test_mass_matrix_is_symmetric_positive_definite(model, robot):
         np.testing.assert_array_equal(m, m.T)
         assert np.linalg.eigvalsh(m)[0] > 0.0, f"{model}: M not positive definite at q={q}"
         qd = np.random.default_rng(9).normal(size=robot.n)
+        assert robot.kinetic_energy(q, qd) == pytest.approx(0.5 * qd @ m @ qd, rel=1e-12), "T = qd^T M qd / 2"
         assert robot.kinetic_energy(q, qd) > 0.0
 
 
