@@ -1,13 +1,29 @@
 """A new command's gains and fields take over in a first-order filter (a few periods), not in one tick: switching
-from a reach to a hold at an offset gives no effort step larger than the filter's share of the full change."""
+from a reach to a hold at an offset gives no effort step larger than the filter's share of the full change. And
+the energy bounds the fade along the way: its share grows no faster than keeps the arm's energy under the larger
+of the two commands' at the fade's start."""
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
+import numpy as np
+
+from marble import robot
 from marble.messages import types as T
+from marble.robot.arm import arm_model, speed_bound
 from marble.services.axis import FADE_ALPHA
-from marble.services.axis.step import FADE_PERIODS, AxisParams, compile_command, fade_in, fade_step, step
+from marble.services.axis.step import (
+    FADE_PERIODS,
+    AxisParams,
+    compile_command,
+    fade_in,
+    fade_step,
+    pose_potential,
+    step,
+)
+from marble.services.plant.model import ArmPlant, default_q0
 
 Q, QD = (0.2, 0.35, 0.65), (0.0, 0.0, 0.0)
 REACH = T.ImpedanceCommand(seq=1, stamp_s=0.0, ttl_s=10.0, x0=(0.6, 0.0, 0.7),
@@ -27,10 +43,11 @@ def test_switching_from_reach_to_hold_steps_the_effort_by_no_more_than_the_filte
         assert jump > 5.0, f"axis {axis}: the hold alone would step the effort by {jump:.1f}"
         active, last, taus = fade_in(hold, reach), tau_reach, []
         for _ in range(int(8 * FADE_PERIODS)):
-            tau = step(active, Q, QD, 0.0, p).tau
+            out = step(active, Q, QD, 0.0, p)
+            tau = out.tau
             assert abs(tau - last) <= FADE_ALPHA * jump * (1 + 1e-9), f"axis {axis}: a step of {tau - last:.2f}"
             taus.append(tau)
-            last, active = tau, fade_step(active, FADE_ALPHA)
+            last, (active, _) = tau, fade_step(active, FADE_ALPHA, out, Q, QD, p.kin)
         assert taus[0] == tau_reach, "at the switch the effort is still the reach's"
         assert active.previous is None and abs(taus[-1] - tau_hold) < 1e-2 * jump, "then the hold's alone"
         assert math.isclose(FADE_ALPHA, 1 - math.exp(-1 / FADE_PERIODS))
@@ -54,3 +71,91 @@ def test_commands_arriving_faster_than_the_fade_keep_at_most_three_fading():
             depth, c = depth + 1, c.previous
         assert depth <= 3
         assert math.isfinite(step(active, Q, QD, 0.0, p).tau), "a mix of finite efforts"
+
+
+def run_fade(damping: float, blind: bool = False, ms: int = 300) -> tuple[np.ndarray, np.ndarray, list[float], float]:
+    """The R-R-P plant closed by its three axes, moving (1.4 J of kinetic energy) under a damping-only command
+    when a stiff spring takes over whose centre lies 3 cm behind the end-point: the farther the arm goes, the
+    higher the new potential, so a share that grows there pumps energy in. Per period: the kinetic energy, the
+    mix's ``H = T + w V_new + (1 - w) V_old`` (computed here from the spring's formula), ``w``; and the ceiling
+    the axes set. ``blind``: the filter alone (the fade told no rise of the potential)."""
+    kin = arm_model("rrp")
+    q0, qd0 = np.array(default_q0(robot.describe("rrp"))), np.array([0.8, -0.8, 0.5])
+    plant = ArmPlant(period_s=1e-3, q0=q0, qd0=qd0, description=robot.describe("rrp"))
+    x0, v0 = np.array(kin.fk(tuple(q0))), np.array(kin.tick(tuple(q0), tuple(qd0), 0)[1])
+    centre = x0 - 0.03 * v0 / np.linalg.norm(v0)
+    eye = lambda a: ((a, 0.0, 0.0), (0.0, a, 0.0), (0.0, 0.0, a))  # noqa: E731
+    free = T.ImpedanceCommand(seq=1, stamp_s=0.0, ttl_s=1e9, x0=tuple(x0), damping=eye(damping))
+    spring = T.ImpedanceCommand(seq=2, stamp_s=0.0, ttl_s=1e9, x0=tuple(float(c) for c in centre),
+                                stiffness=eye(3000.0), damping=eye(damping))
+    params = [AxisParams(axis=i) for i in range(3)]
+    active = [fade_in(compile_command(spring, 0.0, p), compile_command(free, 0.0, p)) for p in params]
+    kinetic, energy, weights, cap = [], [], [], math.nan
+    for _ in range(ms):
+        q, qd = tuple(plant.q.tolist()), tuple(plant.qd.tolist())
+        w = active[0].weight
+        v_new = 0.5 * 3000.0 * float(np.sum((np.array(kin.fk(q)) - centre) ** 2))
+        kinetic.append(kin.kinetic_energy(q, qd))
+        energy.append(kinetic[-1] + w * v_new + plant.limit_energy())
+        weights.append(w)
+        outs = [step(a, q, qd, 0.0, p) for a, p in zip(active, params, strict=True)]
+        for i, (a, out, p) in enumerate(zip(active, outs, params, strict=True)):
+            if a.previous is not None:
+                active[i] = fade_step(a, FADE_ALPHA, replace(out, rise_j=0.0) if blind else out, q, qd, p.kin)[0]
+        if math.isnan(cap) and active[0].energy_cap_j is not None:
+            cap = active[0].energy_cap_j
+        assert len({a.weight for a in active}) == 1, "every axis computes the same share from the same state"
+        plant.step([o.tau for o in outs])
+    return np.array(kinetic), np.array(energy), weights, cap
+
+
+def test_a_fade_never_raises_the_arms_energy_above_the_larger_of_the_two_commands_at_its_start():
+    """Hence the arm never moves faster than the larger of the two commands' speed bounds there, which both were
+    accepted under. The filter alone, in the same scene, pumps ~15 % in. (The damping, 3 N s/m, is above what the
+    spring's zero-order hold at 1 ms takes away, ``k h / 2 = 1.5``: between two periods the arm is passive.)"""
+    kinetic, energy, _, cap = run_fade(damping=3.0)
+    assert math.isclose(cap, kinetic[0] + 0.5 * 3000.0 * 0.03**2, rel_tol=1e-6), "the ceiling: T + max(V_new, V_old)"
+    assert energy.max() <= cap * 1.002, f"energy {energy.max():.4f} J over the ceiling {cap:.4f} J"
+    assert kinetic.max() <= cap
+    _, blind_energy, _, _ = run_fade(damping=3.0, blind=True)
+    assert blind_energy.max() > 1.1 * cap, "the filter alone pumps energy in here"
+
+
+def test_a_fade_held_by_the_energy_goes_on_as_the_damping_takes_it_out():
+    _, _, weights, _ = run_fade(damping=3.0)
+    filter_alone = [1.0 - (1.0 - FADE_ALPHA) ** i for i in range(len(weights))]
+    held = [i for i, (w, f) in enumerate(zip(weights, filter_alone, strict=True)) if w < 1.0 and w < f - 1e-9]
+    assert held and held[0] < 35, "the energy held the share back while the filter alone would still have grown it"
+    assert 1.0 in weights, "... and it came in alone within 0.3 s"
+
+
+def test_the_fade_counts_every_potential_the_energy_bound_counts():
+    """Links' hills, the orientation spring and the posture too (a Panda with whole-arm avoidance): the mix's
+    ``stored_j`` and ``rise_j`` are the speed bound's energies of the two commands, less the kinetic energy."""
+    kin = arm_model("panda")
+    q = tuple(float(v) + 0.1 for v in default_q0(robot.describe("panda")))
+    qd = tuple(0.1 * (i - 3) for i in range(7))
+    x = kin.fk(q)
+    elbow = kin.points(q)[4]
+    hills = [T.Hill(centre=tuple(float(c) + 0.05 for c in elbow), height=3.0, range=0.2, id=1)]
+    near = T.ImpedanceCommand(seq=1, stamp_s=0.0, ttl_s=1e9, x0=x,
+                              stiffness=((200.0, 0, 0), (0, 200.0, 0), (0, 0, 200.0)),
+                              damping=((20.0, 0, 0), (0, 20.0, 0), (0, 0, 20.0)), fields=hills)
+    posed = T.ImpedanceCommand(seq=2, stamp_s=0.0, ttl_s=1e9, x0=tuple(c + 0.05 for c in x),
+                               damping=((20.0, 0, 0), (0, 20.0, 0), (0, 0, 20.0)),
+                               fields=[T.Valley(centre=tuple(c + 0.05 for c in x), k=300.0, fmax=20.0), *hills,
+                                       T.Uniform(force=(0.0, 0.0, -5.0))],
+                               orientation=(0.0, 0.0, 0.0, 1.0), rot_stiffness=((5.0, 0, 0), (0, 5.0, 0), (0, 0, 5.0)),
+                               posture=tuple(v - 0.2 for v in q), posture_stiffness=4.0)
+    m = kin.min_end_point_mass()
+    p = AxisParams(axis=2, model="panda")
+    old, new = compile_command(near, 0.0, p), compile_command(posed, 0.0, p)
+
+    def stored(c):
+        return 0.5 * m * speed_bound(c.field, q, qd, kin, m, pose_potential(c.pose, q, kin)) ** 2 \
+            - kin.kinetic_energy(q, qd)
+
+    assert kin.link_hill_efforts(q, old.field.hills, 0)[1] > 0.1, "the hill is on the links"
+    out = step(replace(fade_in(new, old), weight=0.3), q, qd, 0.0, p)
+    assert math.isclose(out.stored_j, 0.3 * stored(new) + 0.7 * stored(old), rel_tol=1e-9)
+    assert math.isclose(out.rise_j, stored(new) - stored(old), rel_tol=1e-9)

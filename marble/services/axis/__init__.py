@@ -185,6 +185,8 @@ class AxisWorker:
         self._state: T.PlantState | None = None  # the last state: the energy bound of a new command starts there
         self._period_s = 0.0  # the plant's period, from two consecutive states (0: not seen yet)
         self.too_stiff = 0  # commands refused because their damping rings at this period
+        self.fade_periods = 0  # periods answered while a new command faded in
+        self.fade_held = 0  # ... of them, those its share grew less than its filter's, not to raise the energy
         self._unchecked: T.ImpedanceCommand | None = None  # accepted before any state: checked at the first one
         self._undamped: T.ImpedanceCommand | None = None  # accepted before the period was known: checked once it is
         self._last_state_s = -1e9  # monotonic time of the last state answered
@@ -334,7 +336,9 @@ class AxisWorker:
         now = time.monotonic()
         out = step(active, state.q, state.qd, now, self.params)
         if active is not None and active.previous is not None:  # fading in: one period of the filter
-            faded = fade_step(active, FADE_ALPHA)
+            faded, held = fade_step(active, FADE_ALPHA, out, state.q, state.qd, self.kin)
+            self.fade_periods += 1
+            self.fade_held += held
             if self.active is active:  # (unless a newer command was taken meanwhile)
                 self.active = faded
         self.holding = out.holding
@@ -357,7 +361,8 @@ class AxisWorker:
         lim = self.limiter
         figures = {"answered": float(self.answered), "refused_speed": float(self.refused),
                    "accepted_lowering_bound": float(self.lowered), "stale_dropped": float(self.stale),
-                   "refused_too_stiff": float(self.too_stiff),
+                   "refused_too_stiff": float(self.too_stiff), "fade_periods": float(self.fade_periods),
+                   "fade_held_by_energy": float(self.fade_held),
                    "force_limited": float(lim.force_limited), "rate_limited": float(lim.rate_limited),
                    "max_force_n": lim.max_force_n}
         if self._fault is not None:

@@ -22,7 +22,7 @@ from marble.core import arm as arm_model
 from marble.core import rotation, scalar
 from marble.messages import types as T
 from marble.messages.convert import to_point_field
-from marble.robot.arm import ArmModel
+from marble.robot.arm import ArmModel, potential_floor
 from marble.robot.arm import arm_model as model_of
 
 
@@ -54,6 +54,7 @@ class ActiveCommand:
     pose: Pose | None = None  # the rotational and posture parts, if the command has any
     previous: ActiveCommand | None = None  # the command this one is fading in over (None: in force alone)
     weight: float = 1.0  # this command's share of the effort while fading in (the previous one's: 1 - weight)
+    energy_cap_j: float | None = None  # while fading in: the energy the fade may not raise the arm's above
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,6 +115,11 @@ class AxisOutput:
     holding: bool
     cmd_seq: int
     force_world: tuple[float, float, float]  # commanded end-point force, N (before the clamp)
+    # while fading in (else 0): the potential energy the mix holds at this state, over its floor, as the energy
+    # bound counts it (fields, links, orientation and posture springs), and how much more the new command alone
+    # would hold than the rest of the mix (J): ``stored_j`` grows by ``dw * rise_j`` when its share grows by ``dw``
+    stored_j: float = 0.0
+    rise_j: float = 0.0
 
 
 FADE_PERIODS = 5.0  # a new command's gains and fields take over with this time constant, in periods
@@ -130,7 +136,7 @@ def fade_in(new: ActiveCommand, current: ActiveCommand | None) -> ActiveCommand:
     if current is None:
         return new
     if current.seq == new.seq:  # its fade, if any, goes on
-        return replace(new, previous=current.previous, weight=current.weight)
+        return replace(new, previous=current.previous, weight=current.weight, energy_cap_j=current.energy_cap_j)
     depth, c = 1, current
     while c.previous is not None:
         depth, c = depth + 1, c.previous
@@ -145,36 +151,72 @@ def _drop_oldest(c: ActiveCommand) -> ActiveCommand:
     return replace(c, previous=_drop_oldest(c.previous))
 
 
-def fade_step(active: ActiveCommand, alpha: float) -> ActiveCommand:
-    """One period of the filter: the new command's share grows by ``alpha`` of what is left (``alpha = 1 -
-    exp(-1 / FADE_PERIODS)``); from :data:`FADE_DONE` on it is in force alone."""
-    w = active.weight + alpha * (1.0 - active.weight)
-    if w >= FADE_DONE:
-        return replace(active, previous=None, weight=1.0)
-    return replace(active, weight=w)
+def fade_step(active: ActiveCommand, alpha: float, out: AxisOutput, q: tuple[float, ...], qd: tuple[float, ...],
+              kin: ArmModel) -> tuple[ActiveCommand, bool]:
+    """One period of the filter at the state ``(q, qd)`` (``out``: :func:`step`'s output for it), and whether the
+    energy held it back. The new command's share ``w`` grows by ``alpha`` of what is left (``alpha = 1 -
+    exp(-1 / FADE_PERIODS)``); from :data:`FADE_DONE` on it is in force alone.
+
+    The energy bounds the fade along the way, not only at its end. With ``H = T + w V_new + (1 - w) V_old`` (the
+    kinetic energy and the mix's potential, each over its floor), the arm between two periods gives ``dH/dt =
+    -v^T B v`` (passive at a fixed ``w``) and a step ``dw`` of the share adds ``dw (V_new - V_old)(x)``: where the
+    new command's potential is the higher, the fade pumps energy in. So at the fade's first state its ceiling is
+    set, ``H_max = T + max(V_new, V_old)`` (the larger of the two commands' energies there: each was accepted
+    against the speed limit), and ``w`` grows by no more than keeps ``H <= H_max``: ``dw <= (H_max - H) /
+    (V_new - V_old)``. A held fade goes on as the damping takes energy out.
+
+    The axes that fade compute the same ``w`` from the same states (an axis that took the command one state later
+    lags one period). An axis whose effort the new command steps by less than :data:`FADE_MIN_STEP` of its limit
+    takes it at once (the shell's choice): what that axis can add over a fade is at most that step times its
+    speed, for the fade's few periods."""
+    w = active.weight
+    target = w + alpha * (1.0 - w)
+    cap = active.energy_cap_j
+    rise = out.rise_j
+    kinetic = None
+    if cap is None:  # the fade's first state
+        kinetic = kin.kinetic_energy(q, qd)
+        cap = kinetic + out.stored_j + max((1.0 - w) * rise, -w * rise)
+    held = False
+    if rise > 0.0:
+        if kinetic is None:
+            kinetic = kin.kinetic_energy(q, qd)
+        room = cap - (kinetic + out.stored_j)
+        top = w + max(room, 0.0) / rise
+        if top < target:
+            target, held = top, True
+    if target >= FADE_DONE:
+        return replace(active, previous=None, weight=1.0, energy_cap_j=None), held
+    return replace(active, weight=target, energy_cap_j=cap), held
 
 
 def step(active: ActiveCommand | None, q: tuple[float, ...], qd: tuple[float, ...], now_s: float,
-         params: AxisParams) -> AxisOutput:
+         params: AxisParams, energy: bool = False) -> AxisOutput:
     """One tick of one axis. ``active`` is the shell's state (the last accepted command). While it fades in over
     the one before, the effort is their mix, ``w tau_new + (1 - w) tau_previous``: every gain and field moves
-    continuously from one command's to the next's, and the mix of two passive impedances (the same arm, convex
-    weights) stores no more than the larger of their potentials."""
-    out = _step_one(active, q, qd, now_s, params)
-    if active is None or active.previous is None or out.holding:
+    continuously from one command's to the next's. At a fixed ``w`` the mix of two passive impedances (the same
+    arm, convex weights) is passive, its potential the mix of theirs; what a growing ``w`` adds, :func:`fade_step`
+    bounds (from this output's ``stored_j`` and ``rise_j``, given while fading or with ``energy``)."""
+    fading = active is not None and active.previous is not None
+    out = _step_one(active, q, qd, now_s, params, fading or energy)
+    if not fading or out.holding:
         return out
-    old = step(active.previous, q, qd, now_s, params)
-    w = active.weight
+    old = step(active.previous, q, qd, now_s, params, True)  # type: ignore[union-attr]
+    w = active.weight  # type: ignore[union-attr]
     f, g = out.force_world, old.force_world
     force = (w * f[0] + (1 - w) * g[0], w * f[1] + (1 - w) * g[1], w * f[2] + (1 - w) * g[2])
-    return AxisOutput(tau=w * out.tau + (1 - w) * old.tau, holding=False, cmd_seq=out.cmd_seq, force_world=force)
+    return AxisOutput(tau=w * out.tau + (1 - w) * old.tau, holding=False, cmd_seq=out.cmd_seq, force_world=force,
+                      stored_j=w * out.stored_j + (1 - w) * old.stored_j, rise_j=out.stored_j - old.stored_j)
 
 
 def _step_one(active: ActiveCommand | None, q: tuple[float, ...], qd: tuple[float, ...], now_s: float,
-              params: AxisParams) -> AxisOutput:
+              params: AxisParams, energy: bool = False) -> AxisOutput:
+    """One command's effort; with ``energy``, its ``stored_j`` too (from the same pass: the energy bound's count,
+    :func:`marble.robot.arm.speed_bound`, less the kinetic energy)."""
     if active is not None and active.pose is not None and now_s <= active.expires_at_s:
-        return _pose_step(active, active.pose, q, qd, params)
+        return _pose_step(active, active.pose, q, qd, params, energy)
     x, v, j, g = params.kin.tick(q, qd, params.axis)
+    stored = 0.0
     if active is not None and now_s <= active.expires_at_s:
         valid = True
         force = _end_point_force(active, x, v)
@@ -186,14 +228,18 @@ def _step_one(active: ActiveCommand | None, q: tuple[float, ...], qd: tuple[floa
         limit, seq = params.kin.effort_limit[params.axis], -1
     tau = j[0] * force[0] + j[1] * force[1] + j[2] * force[2]
     if valid and params.whole_arm and active.field.hills:  # type: ignore[union-attr]
-        tau += params.kin.link_hill_efforts(q, active.field.hills, params.axis,  # type: ignore[union-attr]
-                                           after_tick=True)[0][params.axis]
+        effort, phi = params.kin.link_hill_efforts(q, active.field.hills, params.axis,  # type: ignore[union-attr]
+                                                   after_tick=True)
+        tau += effort[params.axis]
+        stored = phi
+    if valid and energy:
+        stored += scalar.potential(active.field, x) - potential_floor(active.field, params.kin)  # type: ignore
     if params.gravity_compensation:
         tau += g
     if not math.isfinite(tau):  # never hand the plant a NaN: brake instead
         tau, valid = 0.0, False
     tau = min(max(tau, -limit), limit)
-    return AxisOutput(tau=tau, holding=not valid, cmd_seq=seq, force_world=force)
+    return AxisOutput(tau=tau, holding=not valid, cmd_seq=seq, force_world=force, stored_j=stored if energy else 0.0)
 
 
 def _end_point_force(active: ActiveCommand, x: scalar.Vec, v: scalar.Vec) -> scalar.Vec:
@@ -206,22 +252,29 @@ def _end_point_force(active: ActiveCommand, x: scalar.Vec, v: scalar.Vec) -> sca
 
 
 def _pose_step(active: ActiveCommand, pose: Pose, q: tuple[float, ...], qd: tuple[float, ...],
-               params: AxisParams) -> AxisOutput:
+               params: AxisParams, energy: bool = False) -> AxisOutput:
     """The tick of a pose impedance (an arm of more than 3 axes: :func:`marble.messages.validate.check_impedance`
     refuses one for fewer): the wrench ``(F, M)`` through this axis's 6-column, plus the posture's share."""
     kin = params.kin
     x, v, r, w, j, g = kin.pose_tick(q, qd, params.axis)  # type: ignore[attr-defined]
     force = _end_point_force(active, x, v)
     mx = my = mz = 0.0
+    stored = 0.0
     if pose.target is not None:
-        (mx, my, mz), _ = rotation.spring(r, pose.target, pose.rot_stiffness)
+        (mx, my, mz), stored = rotation.spring(r, pose.target, pose.rot_stiffness)
     c = pose.rot_damping
     mx -= c[0] * w[0] + c[1] * w[1] + c[2] * w[2]
     my -= c[3] * w[0] + c[4] * w[1] + c[5] * w[2]
     mz -= c[6] * w[0] + c[7] * w[1] + c[8] * w[2]
     tau = (j[0] * force[0] + j[1] * force[1] + j[2] * force[2]) + (j[3] * mx + j[4] * my + j[5] * mz)
     if params.whole_arm and active.field.hills:
-        tau += kin.link_hill_efforts(q, active.field.hills, params.axis, after_tick=True)[0][params.axis]
+        effort, phi = kin.link_hill_efforts(q, active.field.hills, params.axis, after_tick=True)
+        tau += effort[params.axis]
+        stored += phi
+    if energy:
+        stored += scalar.potential(active.field, x) - potential_floor(active.field, kin)
+        if pose.posture is not None:
+            stored += 0.5 * pose.posture_stiffness * sum((a - b) ** 2 for a, b in zip(pose.posture, q, strict=True))
     if pose.posture is not None or pose.posture_damping:
         qa, qda = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
         target = qa if pose.posture is None else np.asarray(pose.posture)
@@ -234,4 +287,5 @@ def _pose_step(active: ActiveCommand, pose: Pose, q: tuple[float, ...], qd: tupl
         tau = 0.0
     limit = active.effort_limit
     tau = min(max(tau, -limit), limit)
-    return AxisOutput(tau=tau, holding=not valid, cmd_seq=active.seq if valid else -1, force_world=force)
+    return AxisOutput(tau=tau, holding=not valid, cmd_seq=active.seq if valid else -1, force_world=force,
+                      stored_j=stored if energy else 0.0)
