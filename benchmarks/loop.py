@@ -2,8 +2,8 @@
 
 Runs ``marble up`` (router, plant, three axes, perception, supervisor; no dashboard) in real time for each
 rate and variant, and prints miss rate, cycle latency percentiles, CPU per process, the hypervisor's steal time
-and the ratio of the cycle latency to the ping-pong round trip. Variants run interleaved (A B A B ...) so load
-on the machine affects them alike. Baselines, before and after the runs:
+and the ratio of the cycle latency to the ping-pong round trip. Variants run interleaved (A B, then B A, ...) so
+load on the machine affects them alike and none always runs first. Baselines, before and after the runs:
 
 - ping-pong back to back (the next ping as soon as the pong is back: warm CPUs) and paced at the loop's rate
   (one ping per period: the CPUs idle in between, as they do in the loop);
@@ -133,18 +133,22 @@ def main() -> int:
           flush=True)
     floor = [run_cyclic(rates[0], args.cyclic_seconds)]
     print(f"  cyclic floor at {rates[0]:g} Hz: {describe(floor[0])}", flush=True)
+    arms = [(v, tree_name, tree) for v in variants for tree_name, tree in trees.items()]
     for rep in range(args.repeat):
         for rate in rates:
-            for v in variants:
-                for tree_name, tree in trees.items():
-                    label = v if len(trees) == 1 else f"{v}@{tree_name}"
-                    print(f"run {rep + 1}/{args.repeat}: {rate:g} Hz, {label}, {args.duration:g} s ...", flush=True)
-                    extra, env = VARIANTS[v]
-                    t0, st0 = time.monotonic(), steal_ticks()
-                    r = run_loop(rate, args.duration, extra, args.port, env, tree)
-                    r["steal_pct"] = steal_percent(st0, time.monotonic() - t0)
-                    r.update({"variant": label, "rate": rate, "repeat": rep})
-                    results.append(r)
+            # each repeat starts one arm later (A B C, B C A, C A B, ...): with as many repeats as arms, every arm
+            # runs once in every place of the order, so the place (first after the baselines, or after a heavier
+            # run) biases none of them
+            shift = rep % len(arms)
+            for v, tree_name, tree in arms[shift:] + arms[:shift]:
+                label = v if len(trees) == 1 else f"{v}@{tree_name}"
+                print(f"run {rep + 1}/{args.repeat}: {rate:g} Hz, {label}, {args.duration:g} s ...", flush=True)
+                extra, env = VARIANTS[v]
+                t0, st0 = time.monotonic(), steal_ticks()
+                r = run_loop(rate, args.duration, extra, args.port, env, tree)
+                r["steal_pct"] = steal_percent(st0, time.monotonic() - t0)
+                r.update({"variant": label, "rate": rate, "repeat": rep})
+                results.append(r)
     base_after = run_pingpong(args.pingpong_count, 200, False)
     paced_after = run_pingpong(args.pingpong_count, 200, False, period_s=1.0 / rates[0])
     paced_loop.append(run_pingpong(args.pingpong_count, 200, period_s=1.0 / rates[0], as_loop=True))
