@@ -47,7 +47,7 @@ def test_switching_from_reach_to_hold_steps_the_effort_by_no_more_than_the_filte
             tau = out.tau
             assert abs(tau - last) <= FADE_ALPHA * jump * (1 + 1e-9), f"axis {axis}: a step of {tau - last:.2f}"
             taus.append(tau)
-            last, (active, _) = tau, fade_step(active, FADE_ALPHA, out, Q, QD, p.kin)
+            last, (active, _) = tau, fade_step(active, FADE_ALPHA, out, Q, QD, p.kin, 0.0)
         assert taus[0] == tau_reach, "at the switch the effort is still the reach's"
         assert active.previous is None and abs(taus[-1] - tau_hold) < 1e-2 * jump, "then the hold's alone"
         assert math.isclose(FADE_ALPHA, 1 - math.exp(-1 / FADE_PERIODS))
@@ -73,12 +73,15 @@ def test_commands_arriving_faster_than_the_fade_keep_at_most_three_fading():
         assert math.isfinite(step(active, Q, QD, 0.0, p).tau), "a mix of finite efforts"
 
 
-def run_fade(damping: float, blind: bool = False, ms: int = 300) -> tuple[np.ndarray, np.ndarray, list[float], float]:
+def run_fade(damping: float, blind: bool = False, ms: int = 300,
+             ceiling: float = 0.0) -> tuple[np.ndarray, np.ndarray, list[float], float]:
     """The R-R-P plant closed by its three axes, moving (1.4 J of kinetic energy) under a damping-only command
     when a stiff spring takes over whose centre lies 3 cm behind the end-point: the farther the arm goes, the
     higher the new potential, so a share that grows there pumps energy in. Per period: the kinetic energy, the
     mix's ``H = T + w V_new + (1 - w) V_old`` (computed here from the spring's formula), ``w``; and the ceiling
-    the axes set. ``blind``: the filter alone (the fade told no rise of the potential)."""
+    the axes set. ``blind``: the filter alone (the fade told no rise of the potential). ``ceiling``: the one the
+    axes are given (a worker gives the speed limit's energy; 0: the larger of the two commands' at the fade's
+    start, the tightest)."""
     kin = arm_model("rrp")
     q0, qd0 = np.array(default_q0(robot.describe("rrp"))), np.array([0.8, -0.8, 0.5])
     plant = ArmPlant(period_s=1e-3, q0=q0, qd0=qd0, description=robot.describe("rrp"))
@@ -101,7 +104,8 @@ def run_fade(damping: float, blind: bool = False, ms: int = 300) -> tuple[np.nda
         outs = [step(a, q, qd, 0.0, p) for a, p in zip(active, params, strict=True)]
         for i, (a, out, p) in enumerate(zip(active, outs, params, strict=True)):
             if a.previous is not None:
-                active[i] = fade_step(a, FADE_ALPHA, replace(out, rise_j=0.0) if blind else out, q, qd, p.kin)[0]
+                active[i] = fade_step(a, FADE_ALPHA, replace(out, rise_j=0.0) if blind else out, q, qd, p.kin,
+                                      ceiling)[0]
         if math.isnan(cap) and active[0].energy_cap_j is not None:
             cap = active[0].energy_cap_j
         assert len({a.weight for a in active}) == 1, "every axis computes the same share from the same state"
@@ -159,3 +163,12 @@ def test_the_fade_counts_every_potential_the_energy_bound_counts():
     out = step(replace(fade_in(new, old), weight=0.3), q, qd, 0.0, p)
     assert math.isclose(out.stored_j, 0.3 * stored(new) + 0.7 * stored(old), rel_tol=1e-9)
     assert math.isclose(out.rise_j, stored(new) - stored(old), rel_tol=1e-9)
+
+
+def test_a_fade_well_under_the_speed_limits_energy_is_the_filter_alone():
+    """The axes' ceiling is the speed limit's energy: a fade is held only near it (an outside force working on
+    the arm, a hand or noise, does not hold it for good)."""
+    _, energy, weights, _ = run_fade(damping=3.0)
+    _, _, free, cap = run_fade(damping=3.0, ceiling=2.0 * energy[0] + 2.0)
+    assert cap == 2.0 * energy[0] + 2.0
+    assert free.index(1.0) == 35 < weights.index(1.0), "in force alone after the filter's 35 periods"

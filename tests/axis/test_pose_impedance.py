@@ -12,10 +12,10 @@ from hypothesis import strategies as st
 
 from marble import robot
 from marble.core import fields as F
-from marble.core import rotation
+from marble.core import rotation, scalar
 from marble.messages import types as T
 from marble.robot.arm import arm_model
-from marble.services.axis.step import AxisParams, compile_command, pose_potential, step
+from marble.services.axis.step import AxisParams, carry, compile_command, pose_potential, step
 from marble.services.plant.model import ArmPlant, default_q0
 
 
@@ -85,8 +85,6 @@ def run(model: str, cmd: T.ImpedanceCommand, q0, seconds: float) -> tuple[ArmPla
     params = [AxisParams(axis=i, model=model) for i in range(kin.n)]
     active = [compile_command(cmd, 0.0, p) for p in params]
     pf = active[0].field
-    from marble.core import scalar
-
     energy = []
     for _ in range(int(seconds * 1000)):
         q, qd = tuple(plant.q.tolist()), tuple(plant.qd.tolist())
@@ -156,3 +154,51 @@ def test_an_orientation_that_is_not_unit_is_normalised_and_the_norm_it_had_is_re
     assert worker.status()[2]["orientation_norm"] == pytest.approx(2.0)
     worker.close()
     shell.close()
+
+
+def run_posture(seed: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """A Panda moving fast (up to 1.5 rad/s a joint) under a pose impedance with a posture spring and damper:
+    per period ``T + V_fields + V_rot + stops + account`` and the posture's account, and the periods the account
+    scaled the posture down."""
+    rng = np.random.default_rng(seed)
+    r = robot.load("panda")
+    q0 = np.array(default_q0(r.description)) + rng.uniform(-0.5, 0.5, r.n)
+    x, rot = r.pose(q0)
+    axis = rng.normal(size=3)
+    r_d = turned(rot, axis / np.linalg.norm(axis), rng.uniform(0.1, 0.8))
+    cmd = pose_command(x + rng.uniform(-0.15, 0.15, 3), r_d, k=rng.uniform(100, 600), b=rng.uniform(5, 20),
+                       k_r=rng.uniform(3.0, 15.0), b_r=rng.uniform(0.2, 1.0),
+                       posture=q0 + rng.uniform(-0.1, 0.1, r.n) * rng.integers(0, 2), k_p=rng.uniform(5.0, 40.0),
+                       d_p=rng.uniform(0.0, 0.5))
+    kin = arm_model("panda")
+    plant = ArmPlant(period_s=1e-3, q0=q0, qd0=rng.uniform(-1.5, 1.5, r.n), description=robot.describe("panda"))
+    params = [AxisParams(axis=i, model="panda") for i in range(kin.n)]
+    active = [compile_command(cmd, 0.0, p) for p in params]
+    pose = active[0].pose
+    energy, account, held = [], [], 0
+    for _ in range(600):
+        q, qd = tuple(plant.q.tolist()), tuple(plant.qd.tolist())
+        outs = [step(a, q, qd, 0.0, p) for a, p in zip(active, params, strict=True)]
+        tank = outs[0].posture_tank
+        assert len({o.posture_tank for o in outs}) == 1, "every axis keeps the same account"
+        held += tank.scale < 1.0
+        v_rot = rotation.spring(mat(r.pose(plant.q)[1]), pose.target, pose.rot_stiffness)[1]
+        account.append(tank.energy_j)
+        energy.append(kin.kinetic_energy(q, qd) + scalar.potential(active[0].field, kin.fk(q)) + plant.limit_energy()
+                      + v_rot + tank.energy_j)
+        active = [carry(a, o) for a, o in zip(active, outs, strict=True)]
+        plant.step([o.tau for o in outs])
+    return np.array(energy), np.array(account), held
+
+
+@pytest.mark.parametrize("seed", [4, 9, 13])
+def test_a_projected_posture_never_gives_the_arm_more_energy_than_the_bound_counts_for_it(seed):
+    """The account starts with the posture spring's ``k_p |q_p - q|^2 / 2`` (the bound's count) and pays the
+    projected posture's work; the posture is scaled down before it overdraws. So ``T + V + V_rot + account``
+    never grows and the account stays (within the period's prediction) >= 0: the arm is no faster than the bound.
+    In these scenes the bare projection overdraws it by 0.3-7.5 J (checked with the scaling off) and the Panda
+    comes out up to 1.6 times as fast."""
+    energy, account, held = run_posture(seed)
+    assert account.min() >= -0.01 * energy[0], f"the account overdrawn by {-account.min():.3g} J"
+    assert np.all(np.diff(energy) <= 1e-4 * energy[0] + 1e-7), f"grew by {np.diff(energy).max():.3g} J"
+    assert held > 0, "the account limited the posture here"

@@ -62,6 +62,7 @@ from marble.services.axis.step import (
     FADE_PERIODS,
     ActiveCommand,
     AxisParams,
+    carry,
     compile_command,
     fade_in,
     fade_step,
@@ -182,11 +183,13 @@ class AxisWorker:
         self.limiter = Limiter(self.params, config.envelope)
         self._arm_limit = self.kin.effort_limit[config.axis]
         self._m_min = self.kin.min_end_point_mass()
+        self._ceiling_j = 0.5 * self._m_min * config.envelope.max_speed_mps**2  # the speed limit's energy
         self._state: T.PlantState | None = None  # the last state: the energy bound of a new command starts there
         self._period_s = 0.0  # the plant's period, from two consecutive states (0: not seen yet)
         self.too_stiff = 0  # commands refused because their damping rings at this period
         self.fade_periods = 0  # periods answered while a new command faded in
         self.fade_held = 0  # ... of them, those its share grew less than its filter's, not to raise the energy
+        self.posture_scaled = 0  # periods a posture was scaled down, not to overdraw its energy account
         self._unchecked: T.ImpedanceCommand | None = None  # accepted before any state: checked at the first one
         self._undamped: T.ImpedanceCommand | None = None  # accepted before the period was known: checked once it is
         self._last_state_s = -1e9  # monotonic time of the last state answered
@@ -335,12 +338,16 @@ class AxisWorker:
                 self.shell.cmd_seq = -1
         now = time.monotonic()
         out = step(active, state.q, state.qd, now, self.params)
-        if active is not None and active.previous is not None:  # fading in: one period of the filter
-            faded, held = fade_step(active, FADE_ALPHA, out, state.q, state.qd, self.kin)
-            self.fade_periods += 1
-            self.fade_held += held
-            if self.active is active:  # (unless a newer command was taken meanwhile)
-                self.active = faded
+        if active is not None:
+            after = carry(active, out)  # a posture's energy account
+            if out.posture_tank is not None and out.posture_tank.scale < 1.0:
+                self.posture_scaled += 1
+            if after.previous is not None:  # fading in: one period of the filter
+                after, held = fade_step(after, FADE_ALPHA, out, state.q, state.qd, self.kin, self._ceiling_j)
+                self.fade_periods += 1
+                self.fade_held += held
+            if after is not active and self.active is active:  # (unless a newer command was taken meanwhile)
+                self.active = after
         self.holding = out.holding
         limit = active.effort_limit if active is not None and not out.holding else self._arm_limit
         tau = self.limiter.apply(out, state.q, state.qd, state.t_s, limit)
@@ -362,7 +369,7 @@ class AxisWorker:
         figures = {"answered": float(self.answered), "refused_speed": float(self.refused),
                    "accepted_lowering_bound": float(self.lowered), "stale_dropped": float(self.stale),
                    "refused_too_stiff": float(self.too_stiff), "fade_periods": float(self.fade_periods),
-                   "fade_held_by_energy": float(self.fade_held),
+                   "fade_held_by_energy": float(self.fade_held), "posture_scaled": float(self.posture_scaled),
                    "force_limited": float(lim.force_limited), "rate_limited": float(lim.rate_limited),
                    "max_force_n": lim.max_force_n}
         if self._fault is not None:

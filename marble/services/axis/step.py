@@ -55,6 +55,7 @@ class ActiveCommand:
     previous: ActiveCommand | None = None  # the command this one is fading in over (None: in force alone)
     weight: float = 1.0  # this command's share of the effort while fading in (the previous one's: 1 - weight)
     energy_cap_j: float | None = None  # while fading in: the energy the fade may not raise the arm's above
+    posture_tank: PostureTank | None = None  # a posture's energy account (None: not started)
 
 
 @dataclass(frozen=True, slots=True)
@@ -68,6 +69,17 @@ class Pose:
     posture_stiffness: float  # N m/rad
     posture_damping: float  # N m s/rad
     quaternion_norm: float  # of the orientation as sent (normalised if it was not 1)
+
+
+@dataclass(frozen=True, slots=True)
+class PostureTank:
+    """What the projected posture may still give the arm (:func:`_posture_effort`), and the last period's."""
+
+    energy_j: float  # J; starts at the posture spring's k_p |q_p - q|^2 / 2, the energy bound's count
+    q: tuple[float, ...]  # the state the efforts below were applied from
+    spring: tuple[float, ...]  # the projected spring's efforts (every axis's) held over the period since
+    damper: tuple[float, ...]  # ... and the projected damper's
+    scale: float = 1.0  # what they were scaled by, not to overdraw the account (1: in full)
 
 
 def compile_pose(cmd: T.ImpedanceCommand) -> Pose | None:
@@ -120,6 +132,15 @@ class AxisOutput:
     # would hold than the rest of the mix (J): ``stored_j`` grows by ``dw * rise_j`` when its share grows by ``dw``
     stored_j: float = 0.0
     rise_j: float = 0.0
+    posture_tank: PostureTank | None = None  # the command's posture account after this tick (pose commands)
+
+
+def carry(active: ActiveCommand, out: AxisOutput) -> ActiveCommand:
+    """``active`` for the next tick: with the posture's energy account ``out`` left (:func:`_posture_effort`).
+    (While a command fades in, the one it fades in over keeps its account as it was: a fade lasts a few periods.)"""
+    if out.posture_tank is None or out.holding:
+        return active
+    return replace(active, posture_tank=out.posture_tank)
 
 
 FADE_PERIODS = 5.0  # a new command's gains and fields take over with this time constant, in periods
@@ -136,7 +157,8 @@ def fade_in(new: ActiveCommand, current: ActiveCommand | None) -> ActiveCommand:
     if current is None:
         return new
     if current.seq == new.seq:  # its fade, if any, goes on
-        return replace(new, previous=current.previous, weight=current.weight, energy_cap_j=current.energy_cap_j)
+        return replace(new, previous=current.previous, weight=current.weight, energy_cap_j=current.energy_cap_j,
+                       posture_tank=current.posture_tank)
     depth, c = 1, current
     while c.previous is not None:
         depth, c = depth + 1, c.previous
@@ -152,7 +174,7 @@ def _drop_oldest(c: ActiveCommand) -> ActiveCommand:
 
 
 def fade_step(active: ActiveCommand, alpha: float, out: AxisOutput, q: tuple[float, ...], qd: tuple[float, ...],
-              kin: ArmModel) -> tuple[ActiveCommand, bool]:
+              kin: ArmModel, ceiling_j: float) -> tuple[ActiveCommand, bool]:
     """One period of the filter at the state ``(q, qd)`` (``out``: :func:`step`'s output for it), and whether the
     energy held it back. The new command's share ``w`` grows by ``alpha`` of what is left (``alpha = 1 -
     exp(-1 / FADE_PERIODS)``); from :data:`FADE_DONE` on it is in force alone.
@@ -160,10 +182,13 @@ def fade_step(active: ActiveCommand, alpha: float, out: AxisOutput, q: tuple[flo
     The energy bounds the fade along the way, not only at its end. With ``H = T + w V_new + (1 - w) V_old`` (the
     kinetic energy and the mix's potential, each over its floor), the arm between two periods gives ``dH/dt =
     -v^T B v`` (passive at a fixed ``w``) and a step ``dw`` of the share adds ``dw (V_new - V_old)(x)``: where the
-    new command's potential is the higher, the fade pumps energy in. So at the fade's first state its ceiling is
-    set, ``H_max = T + max(V_new, V_old)`` (the larger of the two commands' energies there: each was accepted
-    against the speed limit), and ``w`` grows by no more than keeps ``H <= H_max``: ``dw <= (H_max - H) /
-    (V_new - V_old)``. A held fade goes on as the damping takes energy out.
+    new command's potential is the higher, the fade pumps energy in. So ``w`` grows by no more than keeps ``H``
+    under a ceiling: ``dw <= (H_max - H) / (V_new - V_old)``. ``H_max`` is ``ceiling_j`` (the axis gives the speed
+    limit's energy, ``m_min v_max^2 / 2``, the limit every command's bound is held to), or, set at the fade's first
+    state, the larger of the two commands' energies there, ``T + max(V_new, V_old)``, if that is higher (a command
+    accepted because it lowers the bound of an arm already too fast: then the fade adds nothing). A held fade goes
+    on as the damping takes energy out. (A ceiling at the commands' own energies would hold a fade for good while
+    an outside force, a hand or noise, works on the arm.)
 
     The axes that fade compute the same ``w`` from the same states (an axis that took the command one state later
     lags one period). An axis whose effort the new command steps by less than :data:`FADE_MIN_STEP` of its limit
@@ -176,7 +201,7 @@ def fade_step(active: ActiveCommand, alpha: float, out: AxisOutput, q: tuple[flo
     kinetic = None
     if cap is None:  # the fade's first state
         kinetic = kin.kinetic_energy(q, qd)
-        cap = kinetic + out.stored_j + max((1.0 - w) * rise, -w * rise)
+        cap = max(ceiling_j, kinetic + out.stored_j + max((1.0 - w) * rise, -w * rise))
     held = False
     if rise > 0.0:
         if kinetic is None:
@@ -271,15 +296,14 @@ def _pose_step(active: ActiveCommand, pose: Pose, q: tuple[float, ...], qd: tupl
         effort, phi = kin.link_hill_efforts(q, active.field.hills, params.axis, after_tick=True)
         tau += effort[params.axis]
         stored += phi
+    tank = None
+    if pose.posture is not None or pose.posture_damping:
+        effort, tank = _posture_effort(active, pose, q, qd, kin)
+        tau += effort[params.axis]
     if energy:
         stored += scalar.potential(active.field, x) - potential_floor(active.field, kin)
-        if pose.posture is not None:
-            stored += 0.5 * pose.posture_stiffness * sum((a - b) ** 2 for a, b in zip(pose.posture, q, strict=True))
-    if pose.posture is not None or pose.posture_damping:
-        qa, qda = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
-        target = qa if pose.posture is None else np.asarray(pose.posture)
-        tau0 = pose.posture_stiffness * (target - qa) - pose.posture_damping * qda
-        tau += float(kin.null_space_effort(qa, tau0)[params.axis])  # type: ignore[attr-defined]
+        if tank is not None:  # what the posture may still give (at its start, k_p |q_p - q|^2 / 2)
+            stored += tank.energy_j
     if params.gravity_compensation:
         tau += g
     valid = math.isfinite(tau)
@@ -288,4 +312,42 @@ def _pose_step(active: ActiveCommand, pose: Pose, q: tuple[float, ...], qd: tupl
     limit = active.effort_limit
     tau = min(max(tau, -limit), limit)
     return AxisOutput(tau=tau, holding=not valid, cmd_seq=active.seq if valid else -1, force_world=force,
-                      stored_j=stored if energy else 0.0)
+                      stored_j=stored if energy else 0.0, posture_tank=tank)
+
+
+def _posture_effort(active: ActiveCommand, pose: Pose, q: tuple[float, ...], qd: tuple[float, ...],
+                    kin: ArmModel) -> tuple[list[float], PostureTank]:
+    """The posture's efforts (every axis's) and its energy account after this tick.
+
+    ``tau_p = N^T tau_0``, ``tau_0 = k_p (q_p - q) - d_p qd``, projected by ``N^T = I - J^T Lambda J M^-1`` so that
+    it exerts nothing at the end-point. Projected, neither part is what it was: the spring is no potential's
+    gradient and the damping is not dissipative (``qd^T N^T qd`` can be < 0), so the posture can give the arm
+    energy the bound never counted (random poses and gains: the count ``T + V + k_p |q_p - q|^2 / 2`` grew to
+    2.2 times its start). So it draws on an account, an energy tank (Ferraguti et al. 2013): it starts with what
+    the bound counts for the posture, ``k_p |q_p - q|^2 / 2``; each period the efforts held since the last state
+    did the work ``tau . (q - q_prev)`` (exact for efforts held over the period): the spring's the account pays
+    (or, negative, takes in), the damper's it pays (what the damper takes out is dissipated, not banked). The next
+    efforts are scaled down so that the same displacement again would not overdraw it. So ``T + V_fields + V_rot
+    + account`` never grows (as far as the period resolves it): the arm is no faster than the command's bound
+    allows. Every axis computes the same account from the same states."""
+    qa, qda = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
+    target = qa if pose.posture is None else np.asarray(pose.posture)
+    both = kin.null_space_effort(qa, np.column_stack((pose.posture_stiffness * (target - qa),  # type: ignore
+                                                      -pose.posture_damping * qda)))
+    spring, damper = both[:, 0], both[:, 1]
+    prev = active.posture_tank
+    scale = 1.0
+    if prev is None:
+        energy = 0.5 * pose.posture_stiffness * float((target - qa) @ (target - qa))
+    else:
+        moved = qa - np.asarray(prev.q)
+        # the spring's work is paid or taken in; the damper's is paid, and what it takes out is dissipated
+        energy = prev.energy_j - float(np.asarray(prev.spring) @ moved) - max(float(np.asarray(prev.damper) @ moved),
+                                                                            0.0)
+        ahead = float((spring + damper) @ moved)  # the work of the same displacement again
+        if ahead > 0.0 and ahead > energy:
+            scale = max(energy, 0.0) / ahead
+    spring_out, damper_out = (scale * spring).tolist(), (scale * damper).tolist()
+    applied = [a + b for a, b in zip(spring_out, damper_out, strict=True)]
+    return applied, PostureTank(energy_j=energy, q=tuple(q), spring=tuple(spring_out), damper=tuple(damper_out),
+                                scale=scale)
