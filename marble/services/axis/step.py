@@ -8,7 +8,9 @@ stops counting: the axis holds (damping only, gravity still compensated).
 A pose impedance (an arm of more than 3 axes) adds the end-point's moment ``M = m_spring(R, R_d) - B_r w``
 (:mod:`marble.core.rotation`: a true potential) through the angular column, ``tau_i += J_w,i . M``, and for a
 redundant arm a posture ``tau_0 = k_p (q_p - q) - d_p qd`` projected into the null space of the end-point
-(``tau_i += [(I - J^T Lambda J M^-1) tau_0]_i``), so that it exerts no force and no moment there.
+(``tau_i += [(I - J^T Lambda J M^-1) tau_0]_i``), so that it exerts no force and no moment there; projected, it
+draws on an energy account (:func:`_posture_effort`). A new command fades in over a few periods, as fast as the
+energy allows (:func:`fade_step`).
 """
 
 from __future__ import annotations
