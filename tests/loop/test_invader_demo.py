@@ -22,6 +22,10 @@ def test_lockstep_invader_scenario_reaches_every_target_without_collision_below_
     assert r["max_speed_mps"] < r["speed_bound_mps"], "kinetic + potential energy never grows: speed stays bounded"
     assert r["speed_bound_violations"] == 0, "every state's speed is below the bound of the command in force"
     assert r["deadline_misses"] == {"axis0": 0, "axis1": 0, "axis2": 0}, "lockstep waits for every effort"
+    figures = r["axis_figures"]
+    assert set(figures) == {"axis0", "axis1", "axis2"}, "every axis worker's last health figures are reported"
+    assert all(f["answered"] > 0.9 * r["cycles"] for f in figures.values()), "... as of the run's end"
+    assert all(f["fade_held_by_energy"] <= f["fade_periods"] < f["answered"] for f in figures.values())
 
 
 def test_realtime_run_at_1khz_produces_a_complete_report(marble_up):

@@ -152,6 +152,8 @@ def report(sup: Supervisor, children: Children, wall_s: float) -> dict[str, obje
         "max_interface_force_n": m.max_interface_force,
         "commands_sent": sup.seq,
         "realtime_factor": (dl.t_s / wall_s) if dl and wall_s > 0 else 0.0,
+        # each axis worker's last health figures: answered, refusals, limits hit, fades and the posture's account
+        "axis_figures": {name: dict(f) for name, f in sorted(m.figures.items()) if name.startswith("axis")},
     }
 
 

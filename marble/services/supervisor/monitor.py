@@ -65,6 +65,7 @@ class Monitor:
         self.alive: dict[str, bool] = {}
         self.say_liveliness = False  # log each service's loss and return (compose mode: no watchdog says it)
         self.spoke: dict[str, float] = {}  # service -> monotonic time of its last health message (not stopping)
+        self.figures: dict[str, dict[str, float]] = {}  # service -> the figures of its last health message
         self.silent: dict[str, float] = {}  # services said silent -> monotonic time of their last health message
         self.states = 0
         self.state_at = -1e9  # monotonic time the last state came
@@ -199,6 +200,7 @@ class Monitor:
         h = self.boundary.decode(self._health_dec, sample.key, sample.payload, sample.encoding)
         if h is None:
             return
+        self.figures[name] = h.figures
         if h.status == "stopping":
             self.spoke.pop(name, None)
             self.silent.pop(name, None)
