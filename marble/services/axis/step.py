@@ -139,7 +139,8 @@ class AxisOutput:
 
 def carry(active: ActiveCommand, out: AxisOutput) -> ActiveCommand:
     """``active`` for the next tick: with the posture's energy account ``out`` left (:func:`_posture_effort`).
-    (While a command fades in, the one it fades in over keeps its account as it was: a fade lasts a few periods.)"""
+    While a command fades in, its account pays its posture's whole work (more than its share ``w``: on the safe
+    side), and the one it fades in over keeps its account as it was (a fade lasts a few periods)."""
     if out.posture_tank is None or out.holding:
         return active
     return replace(active, posture_tank=out.posture_tank)
@@ -233,7 +234,8 @@ def step(active: ActiveCommand | None, q: tuple[float, ...], qd: tuple[float, ..
     f, g = out.force_world, old.force_world
     force = (w * f[0] + (1 - w) * g[0], w * f[1] + (1 - w) * g[1], w * f[2] + (1 - w) * g[2])
     return AxisOutput(tau=w * out.tau + (1 - w) * old.tau, holding=False, cmd_seq=out.cmd_seq, force_world=force,
-                      stored_j=w * out.stored_j + (1 - w) * old.stored_j, rise_j=out.stored_j - old.stored_j)
+                      stored_j=w * out.stored_j + (1 - w) * old.stored_j, rise_j=out.stored_j - old.stored_j,
+                      posture_tank=out.posture_tank)  # the fading-in command's account goes on
 
 
 def _step_one(active: ActiveCommand | None, q: tuple[float, ...], qd: tuple[float, ...], now_s: float,
