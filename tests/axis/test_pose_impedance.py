@@ -158,10 +158,9 @@ def test_an_orientation_that_is_not_unit_is_normalised_and_the_norm_it_had_is_re
     shell.close()
 
 
-def run_posture(seed: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """A Panda moving fast (up to 1.5 rad/s a joint) under a pose impedance with a posture spring and damper:
-    per period ``T + V_fields + V_rot + stops + account`` and the posture's account, and the periods the account
-    scaled the posture down."""
+def fast_scene(seed: int) -> tuple[T.ImpedanceCommand, ArmPlant]:
+    """A Panda moving fast (up to 1.5 rad/s a joint) and a pose impedance with a posture spring and damper (random
+    pose, target, gains; the posture at or near the start)."""
     rng = np.random.default_rng(seed)
     r = robot.load("panda")
     q0 = np.array(default_q0(r.description)) + rng.uniform(-0.5, 0.5, r.n)
@@ -172,8 +171,15 @@ def run_posture(seed: int) -> tuple[np.ndarray, np.ndarray, int]:
                        k_r=rng.uniform(3.0, 15.0), b_r=rng.uniform(0.2, 1.0),
                        posture=q0 + rng.uniform(-0.1, 0.1, r.n) * rng.integers(0, 2), k_p=rng.uniform(5.0, 40.0),
                        d_p=rng.uniform(0.0, 0.5))
-    kin = arm_model("panda")
-    plant = ArmPlant(period_s=1e-3, q0=q0, qd0=rng.uniform(-1.5, 1.5, r.n), description=robot.describe("panda"))
+    return cmd, ArmPlant(period_s=1e-3, q0=q0, qd0=rng.uniform(-1.5, 1.5, r.n), description=robot.describe("panda"))
+
+
+def run_posture(seed: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """A Panda moving fast (up to 1.5 rad/s a joint) under a pose impedance with a posture spring and damper:
+    per period ``T + V_fields + V_rot + stops + account`` and the posture's account, and the periods the account
+    scaled the posture down."""
+    r, kin = robot.load("panda"), arm_model("panda")
+    cmd, plant = fast_scene(seed)
     params = [AxisParams(axis=i, model="panda") for i in range(kin.n)]
     active = [compile_command(cmd, 0.0, p) for p in params]
     pose = active[0].pose
@@ -212,18 +218,8 @@ def test_a_posture_command_fading_in_over_another_keeps_under_the_fades_ceiling_
     stays under the fade's ceiling (the tightest: the two commands' energies at its start), and the new command's
     account is not overdrawn. (While it fades in, the one beneath keeps its account as it was: in 12 such scenes,
     paying each its share instead changed the largest rise over the ceiling by less than 0.05 %.)"""
-    rng = np.random.default_rng(9)
-    r = robot.load("panda")
     kin = arm_model("panda")
-    q0 = np.array(default_q0(r.description)) + rng.uniform(-0.5, 0.5, r.n)
-    x, rot = r.pose(q0)
-    axis = rng.normal(size=3)
-    r_d = turned(rot, axis / np.linalg.norm(axis), rng.uniform(0.1, 0.8))
-    first = pose_command(x + rng.uniform(-0.15, 0.15, 3), r_d, k=rng.uniform(100, 600), b=rng.uniform(5, 20),
-                         k_r=rng.uniform(3.0, 15.0), b_r=rng.uniform(0.2, 1.0),
-                         posture=q0 + rng.uniform(-0.1, 0.1, r.n) * rng.integers(0, 2), k_p=rng.uniform(5.0, 40.0),
-                         d_p=rng.uniform(0.0, 0.5))
-    plant = ArmPlant(period_s=1e-3, q0=q0, qd0=rng.uniform(-1.5, 1.5, r.n), description=robot.describe("panda"))
+    first, plant = fast_scene(9)
     second = msgspec.structs.replace(first, seq=2, x0=tuple(c - 0.05 for c in first.x0),
                                      posture=tuple(v + 0.1 for v in first.posture))
     params = [AxisParams(axis=i, model="panda") for i in range(kin.n)]
