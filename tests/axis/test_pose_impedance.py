@@ -175,9 +175,8 @@ def fast_scene(seed: int) -> tuple[T.ImpedanceCommand, ArmPlant]:
 
 
 def run_posture(seed: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """A Panda moving fast (up to 1.5 rad/s a joint) under a pose impedance with a posture spring and damper:
-    per period ``T + V_fields + V_rot + stops + account`` and the posture's account, and the periods the account
-    scaled the posture down."""
+    """:func:`fast_scene` closed by the per-axis steps: per period ``T + V_fields + V_rot + stops + account`` and
+    the posture's account, and the periods the account scaled the posture down."""
     r, kin = robot.load("panda"), arm_model("panda")
     cmd, plant = fast_scene(seed)
     params = [AxisParams(axis=i, model="panda") for i in range(kin.n)]

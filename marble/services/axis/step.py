@@ -118,9 +118,15 @@ def pose_potential(pose: Pose | None, q: tuple[float, ...], kin: ArmModel) -> fl
     if pose.target is not None:
         _, _, r, _, _, _ = kin.pose_tick(q, (0.0,) * len(q), 0)  # type: ignore[attr-defined]
         e += rotation.spring(r, pose.target, pose.rot_stiffness)[1]
-    if pose.posture is not None:
-        e += 0.5 * pose.posture_stiffness * sum((a - b) ** 2 for a, b in zip(pose.posture, q, strict=True))
-    return e
+    return e + posture_energy(pose, q)
+
+
+def posture_energy(pose: Pose, q: tuple[float, ...]) -> float:
+    """The posture spring's ``k_p |q_p - q|^2 / 2`` (J; 0 without one): what the energy bound counts for it, and
+    what its account starts with (:func:`_posture_effort`)."""
+    if pose.posture is None:
+        return 0.0
+    return 0.5 * pose.posture_stiffness * sum((a - b) ** 2 for a, b in zip(pose.posture, q, strict=True))
 
 
 @dataclass(frozen=True, slots=True)
@@ -342,7 +348,7 @@ def _posture_effort(active: ActiveCommand, pose: Pose, q: tuple[float, ...], qd:
     prev = active.posture_tank
     scale = 1.0
     if prev is None:
-        energy = 0.5 * pose.posture_stiffness * float((target - qa) @ (target - qa))
+        energy = posture_energy(pose, q)
     else:
         moved = qa - np.asarray(prev.q)
         # the spring's work is paid or taken in; the damper's is paid, and what it takes out is dissipated
@@ -351,7 +357,6 @@ def _posture_effort(active: ActiveCommand, pose: Pose, q: tuple[float, ...], qd:
         ahead = float((spring + damper) @ moved)  # the work of the same displacement again
         if ahead > 0.0 and ahead > energy:
             scale = max(energy, 0.0) / ahead
-    spring_out, damper_out = (scale * spring).tolist(), (scale * damper).tolist()
-    applied = [a + b for a, b in zip(spring_out, damper_out, strict=True)]
-    return applied, PostureTank(energy_j=energy, q=tuple(q), spring=tuple(spring_out), damper=tuple(damper_out),
-                                scale=scale)
+    spring, damper = scale * spring, scale * damper
+    return (spring + damper).tolist(), PostureTank(energy_j=energy, q=tuple(q), spring=tuple(spring.tolist()),
+                                                   damper=tuple(damper.tolist()), scale=scale)
