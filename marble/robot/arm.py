@@ -266,18 +266,9 @@ class ChainArm:
 
     def null_space_effort(self, q: Joints, tau0: np.ndarray) -> np.ndarray:
         """``(I - J^T Lambda J M^-1) tau0``: the part of the joint efforts ``tau0`` that exerts no force and no
-        moment on the end-point (the dynamically consistent null space, Khatib 1987), ``J`` the 6xN Jacobian.
-        At an exact singularity ``Lambda = (J M^-1 J^T)^-1`` is taken in the least-squares sense (bounded).
-        Near one the projection grows, and the effort limits clamp it."""
-        qa = np.asarray(q, dtype=float)
-        jac = self.robot.jacobian(qa)
-        m_inv_jt = np.linalg.solve(self.robot.mass_matrix(qa), jac.T)  # M^-1 J^T
-        inv = jac @ m_inv_jt  # J M^-1 J^T
-        rhs = m_inv_jt.T @ tau0  # J M^-1 tau0
-        try:
-            return tau0 - jac.T @ np.linalg.solve(inv, rhs)
-        except np.linalg.LinAlgError:  # exactly singular: the least-squares Lambda, bounded
-            return tau0 - jac.T @ np.linalg.lstsq(inv, rhs, rcond=1e-10)[0]
+        moment on the end-point (:meth:`marble.robot.rigid.Robot.null_space_effort`). Near a singularity the
+        projection grows, and the effort limits clamp it."""
+        return self.robot.null_space_effort(q, tau0)
 
     def damping_rate(self, q: Joints, damping: Sequence[float], rot_damping: Sequence[float] | None = None,
                      posture_damping: float = 0.0) -> float:

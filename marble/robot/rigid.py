@@ -150,6 +150,33 @@ class Robot:
         lam = np.linalg.inv(inv)
         return 0.5 * (lam + lam.T)
 
+    def null_space_effort(self, q: Sequence[float] | Vec, tau0: Vec) -> Vec:
+        """``(I - J^T Lambda J M^-1) tau0``, ``Lambda = (J M^-1 J^T)^-1``: the part of the joint efforts ``tau0``
+        (N, or NxK for K at once) that exerts no force and no moment on the end-point (the dynamically consistent
+        null space, Khatib 1987). At an exact singularity, and for fewer than 6 axes, ``Lambda`` is taken in the
+        least-squares sense.
+
+        ``J`` here is the chain's world Jacobian ``data.J`` (every column a joint's spatial motion at the world
+        origin), not the end-point's: ``J_tip = X J`` with ``X`` the invertible shift of a twist from the origin
+        to the end-point, so ``J_tip^T Lambda_tip J_tip = J^T Lambda J`` (the projection is the one onto
+        ``null(J)``, orthogonal in the metric ``M``, which ``X`` leaves as it is). ``M^-1`` comes from pinocchio's
+        ``computeMinverse`` (both triangles in pin 4.1.0). 16 us for the Panda, 38 us through the end-point's
+        Jacobian and ``M`` solved (``benchmarks/axis_effort.py``; ``tests/robot`` checks the two agree)."""
+        m, data = self.model, self.data
+        qa = np.asarray(q, dtype=float)
+        pin.computeJointJacobians(m, data, qa)
+        minv = pin.computeMinverse(m, data, qa)
+        jac = data.J
+        m_inv_jt = minv @ jac.T  # M^-1 J^T
+        inv = jac @ m_inv_jt  # J M^-1 J^T
+        rhs = m_inv_jt.T @ tau0  # J M^-1 tau0
+        if self.n >= 6:
+            try:
+                return tau0 - jac.T @ np.linalg.solve(inv, rhs)
+            except np.linalg.LinAlgError:  # exactly singular: the least-squares Lambda, below
+                pass
+        return tau0 - jac.T @ np.linalg.lstsq(inv, rhs, rcond=1e-10)[0]  # (fewer than 6 axes: rank n < 6)
+
     def kinetic_energy(self, q: Vec, qd: Vec) -> float:
         """``qd^T M(q) qd / 2`` (J), from pinocchio's forward pass (1.4 us for the Panda; 29 us through
         :meth:`mass_matrix`)."""

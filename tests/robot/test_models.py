@@ -244,3 +244,22 @@ def test_one_pass_kinematics_is_the_pose_velocity_and_jacobian(model, robot):
         assert pts.shape == (robot.n + 2, 3)
         np.testing.assert_array_equal(pts[0], np.zeros(3))
         np.testing.assert_allclose(pts[-1], x_ref, atol=1e-13)
+
+
+def test_the_null_space_projection_is_the_end_points_and_exerts_nothing_there(model, robot):
+    """The projection of joint efforts, made with the chain's world Jacobian and pinocchio's ``M^-1``, is the
+    definition's ``(I - J^T Lambda J M^-1) tau0`` with the end-point's Jacobian and ``M`` solved, and accelerates
+    the end-point not at all (an arm of fewer than 7 axes has no null space away from its singularities: zero)."""
+    rng = np.random.default_rng(21)
+    qs = random_qs(robot, 14)
+    for before, q in itertools.pairwise(qs):
+        robot.kinematics(before, np.zeros(robot.n))  # stale work data from another pose must not leak
+        tau0 = rng.normal(size=(robot.n, 2)) * 10.0
+        jac, mass = robot.jacobian(q), robot.mass_matrix(q)
+        m_inv_jt = np.linalg.solve(mass, jac.T)
+        ref = tau0 - jac.T @ np.linalg.lstsq(jac @ m_inv_jt, m_inv_jt.T @ tau0, rcond=None)[0]
+        got = robot.null_space_effort(q, tau0)
+        np.testing.assert_allclose(got, ref, atol=1e-7 * np.abs(tau0).max(), err_msg=f"{model} at q={q}")
+        np.testing.assert_allclose(jac @ np.linalg.solve(mass, got), 0.0, atol=1e-7 * np.abs(tau0).max())
+    if robot.n > 6:
+        assert np.abs(got).max() > 0.1 * np.abs(tau0).max(), "a redundant arm keeps a part of the efforts"

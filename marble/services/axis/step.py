@@ -340,23 +340,24 @@ def _posture_effort(active: ActiveCommand, pose: Pose, q: tuple[float, ...], qd:
     efforts are scaled down so that the same displacement again would not overdraw it. So ``T + V_fields + V_rot
     + account`` never grows (as far as the period resolves it): the arm is no faster than the command's bound
     allows. Every axis computes the same account from the same states."""
-    qa, qda = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
-    target = qa if pose.posture is None else np.asarray(pose.posture)
-    both = kin.null_space_effort(qa, np.column_stack((pose.posture_stiffness * (target - qa),  # type: ignore
-                                                      -pose.posture_damping * qda)))
-    spring, damper = both[:, 0], both[:, 1]
+    kp, dp = pose.posture_stiffness, pose.posture_damping
+    target = q if pose.posture is None else pose.posture
+    both = kin.null_space_effort(q, np.array([(kp * (t - a), -dp * v)  # type: ignore[attr-defined]
+                                              for t, a, v in zip(target, q, qd, strict=True)]))
+    spring, damper = both.T.tolist()
     prev = active.posture_tank
     scale = 1.0
     if prev is None:
         energy = posture_energy(pose, q)
     else:
-        moved = qa - np.asarray(prev.q)
+        paid = taken = ahead = 0.0  # the held spring's and damper's work since, and the same displacement's again
+        for a, b, s0, d0, s1, d1 in zip(q, prev.q, prev.spring, prev.damper, spring, damper, strict=True):
+            moved = a - b
+            paid, taken, ahead = paid + s0 * moved, taken + d0 * moved, ahead + (s1 + d1) * moved
         # the spring's work is paid or taken in; the damper's is paid, and what it takes out is dissipated
-        energy = prev.energy_j - float(np.asarray(prev.spring) @ moved) - max(float(np.asarray(prev.damper) @ moved),
-                                                                            0.0)
-        ahead = float((spring + damper) @ moved)  # the work of the same displacement again
+        energy = prev.energy_j - paid - max(taken, 0.0)
         if ahead > 0.0 and ahead > energy:
             scale = max(energy, 0.0) / ahead
-    spring, damper = scale * spring, scale * damper
-    return (spring + damper).tolist(), PostureTank(energy_j=energy, q=tuple(q), spring=tuple(spring.tolist()),
-                                                   damper=tuple(damper.tolist()), scale=scale)
+            spring, damper = [scale * e for e in spring], [scale * e for e in damper]
+    return ([a + b for a, b in zip(spring, damper, strict=True)],
+            PostureTank(energy_j=energy, q=tuple(q), spring=tuple(spring), damper=tuple(damper), scale=scale))
