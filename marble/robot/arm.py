@@ -51,6 +51,12 @@ class ArmModel(Protocol):
 
     def gravity_effort(self, q: Joints, axis: int) -> float: ...
 
+    def columns(self, q: Joints, qd: Joints) -> tuple[V3, V3, V3, list[tuple[float, ...]], M3 | None]:
+        """:meth:`tick` for every axis at once, without gravity: end-point ``x``, ``v``, angular velocity ``w``,
+        every axis's Jacobian column (``(J_v, J_w)``; the R-R-P arm's: ``J_v``) and the rotation (rows; None for
+        the R-R-P arm, which takes no orientation)."""
+        ...
+
     def kinetic_energy(self, q: Joints, qd: Joints) -> float: ...
 
     def fk(self, q: Joints) -> V3: ...
@@ -148,6 +154,10 @@ class RRPArm:
 
     def gravity_effort(self, q: Joints, axis: int) -> float:
         return scalar.gravity_effort(q, axis, self.params)  # type: ignore[arg-type]
+
+    def columns(self, q: Joints, qd: Joints) -> tuple[V3, V3, V3, list[tuple[float, ...]], M3 | None]:
+        x, v, jac = scalar.kinematics(q, qd, self.params)  # type: ignore[arg-type]
+        return x, v, (0.0, 0.0, 0.0), list(jac), None
 
     def kinetic_energy(self, q: Joints, qd: Joints) -> float:
         return scalar.kinetic_energy(q, qd, self.params)  # type: ignore[arg-type]
@@ -257,6 +267,10 @@ class ChainArm:
 
     def gravity_effort(self, q: Joints, axis: int) -> float:
         return float(self.robot.gravity(np.asarray(q, dtype=float))[axis])
+
+    def columns(self, q: Joints, qd: Joints) -> tuple[V3, V3, V3, list[tuple[float, ...]], M3 | None]:
+        x, v, w, cols, r = self.robot.end_point_columns(q, qd)
+        return x, v, w, cols, (_v(r[0]), _v(r[1]), _v(r[2]))
 
     def pose_tick(self, q: Joints, qd: Joints, axis: int) -> tuple[V3, V3, M3, V3, tuple[float, ...], float]:
         """A pose impedance's tick: end-point ``x``, ``v``, rotation ``R`` (world from tip, rows), angular velocity

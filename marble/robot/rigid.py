@@ -122,6 +122,23 @@ class Robot:
                 (wx, wy, wz), (cx + cwy * pz - cwz * py, cy + cwz * px - cwx * pz, cz + cwx * py - cwy * px,
                                cwx, cwy, cwz), g, tip.rotation.tolist())
 
+    def end_point_columns(self, q: Sequence[float] | Vec, qd: Sequence[float] | Vec
+                          ) -> tuple[V3, V3, V3, list[tuple[float, ...]], list[list[float]]]:
+        """:meth:`axis_pass` for every axis at once, without gravity: the end-point's position, linear and angular
+        velocity, every axis's 6-column ``(J_v, J_w)`` and the end-point's rotation (rows). It leaves the same
+        work data, so ``origin_points(q, computed=True)`` may follow it (what an axis compares two commands by)."""
+        m, data = self.model, self.data
+        pin.computeJointJacobians(m, data, np.array(q, dtype=float))
+        tip = pin.updateFramePlacement(m, data, self.tip_frame)
+        jw = data.J
+        px, py, pz = tip.translation.tolist()
+        vx, vy, vz, wx, wy, wz = (jw @ np.array(qd, dtype=float)).tolist()
+        cols: list[tuple[float, ...]] = [
+            (cx + cwy * pz - cwz * py, cy + cwz * px - cwx * pz, cz + cwx * py - cwy * px, cwx, cwy, cwz)
+            for cx, cy, cz, cwx, cwy, cwz in jw.T.tolist()]
+        return ((px, py, pz), (vx + wy * pz - wz * py, vy + wz * px - wx * pz, vz + wx * py - wy * px),
+                (wx, wy, wz), cols, tip.rotation.tolist())
+
     def joint_origins(self, q: Vec) -> Vec:
         """(N+2)x3 points along the chain, world: the base, each joint's origin, the end-point (for capsules)."""
         x, _ = self.pose(q)

@@ -6,18 +6,27 @@ of the two commands' at the fade's start."""
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import replace
 
 import numpy as np
 
 from marble import robot
+from marble.core import rotation, scalar
+from marble.core.arm import ArmParams
+from marble.messages import keys
 from marble.messages import types as T
+from marble.messages.codec import encode
 from marble.robot.arm import arm_model, speed_bound
-from marble.services.axis import FADE_ALPHA
+from marble.runtime.bus import Sample
+from marble.runtime.memory import MemoryNetwork
+from marble.runtime.service import CommonConfig, ServiceShell
+from marble.services.axis import FADE_ALPHA, AxisConfig, AxisWorker
 from marble.services.axis.step import (
     FADE_PERIODS,
     AxisParams,
     compile_command,
+    effort_change,
     fade_in,
     fade_step,
     pose_potential,
@@ -172,3 +181,90 @@ def test_a_fade_well_under_the_speed_limits_energy_is_the_filter_alone():
     _, _, free, cap = run_fade(damping=3.0, ceiling=2.0 * energy[0] + 2.0)
     assert cap == 2.0 * energy[0] + 2.0
     assert free.index(1.0) == 35 < weights.index(1.0), "in force alone after the filter's 35 periods"
+
+
+def _workers(n: int = 3) -> list[tuple[AxisWorker, ServiceShell]]:
+    out = []
+    for i in range(n):
+        shell = ServiceShell(CommonConfig(), f"axis{i}", MemoryNetwork().bus())
+        out.append((AxisWorker(AxisConfig(axis=i), shell), shell))
+    return out
+
+
+def _sample(msg: T.PlantState | T.ImpedanceCommand, key: str) -> Sample:
+    return Sample(key, encode(msg), "application/msgpack", None)
+
+
+def _spring_at(seq: int, x0: tuple[float, float, float]) -> T.ImpedanceCommand:
+    return T.ImpedanceCommand(seq=seq, stamp_s=time.time(), ttl_s=1.0, x0=x0,
+                              stiffness=((300.0, 0, 0), (0, 300.0, 0), (0, 0, 300.0)),
+                              damping=((20.0, 0, 0), (0, 20.0, 0), (0, 0, 20.0)))
+
+
+def _re_command(offset_m: float) -> list[AxisWorker]:
+    """Three axis workers of the R-R-P arm at rest at ``Q``, a spring at the end-point, then the same spring
+    moved ``offset_m`` along the arm's radius: a step of the slide's effort (``k * offset``) and of no other."""
+    x, _, jac = scalar.kinematics(Q, QD, ArmParams())
+    radial = jac[2]  # the slide's column: the unit radius, orthogonal to the two turning axes' columns
+    workers = _workers()
+    for w, shell in workers:
+
+        def state(seq: int) -> None:
+            w.on_state(_sample(T.PlantState(seq=seq, t_s=seq * 1e-3, stamp_s=time.time(), q=Q, qd=QD, x=x,  # noqa: B023
+                                            v=(0, 0, 0), f_contact=(0, 0, 0), f_ext=(0, 0, 0), cmd_seq=-1,
+                                            tau=(0, 0, 0)), keys.state(shell.robot)))  # noqa: B023
+
+        state(1)
+        state(2)  # two states: the period is known
+        w.take_command(_sample(_spring_at(1, x), keys.impedance(shell.robot)))
+        state(3)  # the spring in force
+        moved = tuple(a + offset_m * b for a, b in zip(x, radial, strict=True))
+        w.take_command(_sample(_spring_at(2, moved), keys.impedance(shell.robot)))  # type: ignore[arg-type]
+        assert w.active is not None and w.active.seq == 2, "the second command is taken"
+    return [w for w, _ in workers]
+
+
+def test_a_re_command_that_steps_one_axis_effort_fades_in_on_every_axis_alike():
+    """The moved spring steps the slide's effort by 6 N (3 % of its limit) and neither turning axis's: every axis
+    fades it in with the same share, so the arm mixes the two impedances as one (before, each axis judged its own
+    step and the turning axes took the new spring at once while the slide faded it in)."""
+    workers = _re_command(0.02)
+    assert all(w.active.previous is not None for w in workers), "every axis fades it in"  # type: ignore[union-attr]
+    assert len({w.active.weight for w in workers}) == 1  # type: ignore[union-attr]
+
+
+def test_a_re_command_that_steps_no_axis_effort_by_one_percent_comes_in_at_once_on_every_axis():
+    workers = _re_command(0.002)  # 0.6 N at the slide: 0.3 % of its limit
+    assert all(w.active.previous is None for w in workers), "at once on every axis"  # type: ignore[union-attr]
+
+
+def test_every_axis_effort_from_one_pass_is_what_each_axis_own_step_gives_it():
+    """What every axis judges a new command by (:func:`effort_change`) is each axis's own effort: a pose command
+    with a posture and an invader's hill on the links, fading in over another, on the Panda, moving."""
+    r = robot.load("panda")
+    q = tuple((np.array(default_q0(r.description)) + 0.1).tolist())
+    qd = tuple(np.linspace(-0.4, 0.4, r.n).tolist())
+    x, rot = r.pose(np.array(q))
+    elbow = r.joint_origins(np.array(q))[4]
+    eye = np.eye(3)
+
+    def pose(seq: int, dx: float, k_p: float) -> T.ImpedanceCommand:
+        m = lambda a: tuple(tuple(float(v) for v in row) for row in a)  # noqa: E731
+        return T.ImpedanceCommand(
+            seq=seq, stamp_s=0.0, ttl_s=1e9, x0=(float(x[0]) + dx, float(x[1]), float(x[2])),
+            stiffness=m(eye * 300.0), damping=m(eye * 30.0), orientation=rotation.quaternion(m(rot)),
+            rot_stiffness=m(eye * 10.0), rot_damping=m(eye * 0.5), posture=tuple(v + 0.05 for v in q),
+            posture_stiffness=k_p, posture_damping=0.3,
+            fields=[T.Hill(centre=tuple(float(v) for v in elbow + np.array([0.0, 0.12, 0.0])), height=4.0,
+                           range=0.1)])
+
+    params = [AxisParams(axis=i, model="panda") for i in range(r.n)]
+    old, new = (compile_command(pose(1, 0.0, 10.0), 0.0, params[0]), compile_command(pose(2, 0.03, 20.0), 0.0,
+                                                                                    params[0]))
+    mid = replace(fade_in(new, old), weight=0.3)
+    assert effort_change(new, old, q, qd, 0.0, params[0]) > 0.001, "the two commands differ"
+    for a, b in ((mid, old), (new, mid)):
+        each = [step(a, q, qd, 0.0, p).tau - step(b, q, qd, 0.0, p).tau for p in params]
+        largest = max(abs(d) / lim for d, lim in zip(each, r.effort_limit, strict=True))
+        for p in params:  # every axis computes the same
+            assert math.isclose(effort_change(a, b, q, qd, 0.0, p), largest, rel_tol=1e-9, abs_tol=1e-12)

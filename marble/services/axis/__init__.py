@@ -64,6 +64,7 @@ from marble.services.axis.step import (
     AxisParams,
     carry,
     compile_command,
+    effort_change,
     fade_in,
     fade_step,
     pose_potential,
@@ -239,13 +240,11 @@ class AxisWorker:
         self._undamped = cmd if self._period_s <= 0.0 else None
         # its gains and fields take over over a few periods, when the effort would step (a re-command that moves
         # the target or a hill a little changes the effort a little: at once; so does one taken while holding)
+        # (every axis judges it from every axis's effort, so from the same state all make the same choice)
         current = None if self.holding else self.active
-        if current is not None and state is not None and current.seq != active.seq:
-            now = time.monotonic()
-            jump = abs(step(active, state.q, state.qd, now, self.params).tau
-                       - step(current, state.q, state.qd, now, self.params).tau)
-            if jump < FADE_MIN_STEP * self._arm_limit:
-                current = None
+        if (current is not None and state is not None and current.seq != active.seq
+                and effort_change(active, current, state.q, state.qd, time.monotonic(), self.params) < FADE_MIN_STEP):
+            current = None
         self.active = fade_in(active, current)
         self.shell.cmd_seq = cmd.seq
         # the acknowledgement goes out at once: a command replaced within one tick is never echoed by an effort

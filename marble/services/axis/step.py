@@ -155,7 +155,7 @@ def carry(active: ActiveCommand, out: AxisOutput) -> ActiveCommand:
 FADE_PERIODS = 5.0  # a new command's gains and fields take over with this time constant, in periods
 FADE_DONE = 0.999  # ... and alone from this share on
 MAX_FADES = 3  # commands fading into each other (the oldest is dropped beyond)
-FADE_MIN_STEP = 0.01  # a command whose effort differs by less than this share of the axis's limit comes in at once
+FADE_MIN_STEP = 0.01  # a command that steps no axis's effort by this share of its limit comes in at once
 
 
 def fade_in(new: ActiveCommand, current: ActiveCommand | None) -> ActiveCommand:
@@ -199,10 +199,9 @@ def fade_step(active: ActiveCommand, alpha: float, out: AxisOutput, q: tuple[flo
     on as the damping takes energy out. (A ceiling at the commands' own energies would hold a fade for good while
     an outside force, a hand or noise, works on the arm.)
 
-    The axes that fade compute the same ``w`` from the same states (an axis that took the command one state later
-    lags one period). An axis whose effort the new command steps by less than :data:`FADE_MIN_STEP` of its limit
-    takes it at once (the shell's choice): what that axis can add over a fade is at most that step times its
-    speed, for the fade's few periods."""
+    Every axis computes the same ``w`` from the same states (an axis that took the command one state later lags
+    one period). A command that steps no axis's effort by :data:`FADE_MIN_STEP` of its limit or more comes in at
+    once, on every axis alike (the shell's choice, :func:`effort_change`)."""
     w = active.weight
     target = w + alpha * (1.0 - w)
     cap = active.energy_cap_j
@@ -293,14 +292,7 @@ def _pose_step(active: ActiveCommand, pose: Pose, q: tuple[float, ...], qd: tupl
     kin = params.kin
     x, v, r, w, j, g = kin.pose_tick(q, qd, params.axis)  # type: ignore[attr-defined]
     force = _end_point_force(active, x, v)
-    mx = my = mz = 0.0
-    stored = 0.0
-    if pose.target is not None:
-        (mx, my, mz), stored = rotation.spring(r, pose.target, pose.rot_stiffness)
-    c = pose.rot_damping
-    mx -= c[0] * w[0] + c[1] * w[1] + c[2] * w[2]
-    my -= c[3] * w[0] + c[4] * w[1] + c[5] * w[2]
-    mz -= c[6] * w[0] + c[7] * w[1] + c[8] * w[2]
+    (mx, my, mz), stored = _moment(pose, r, w)
     tau = (j[0] * force[0] + j[1] * force[1] + j[2] * force[2]) + (j[3] * mx + j[4] * my + j[5] * mz)
     if params.whole_arm and active.field.hills:
         effort, phi = kin.link_hill_efforts(q, active.field.hills, params.axis, after_tick=True)
@@ -323,6 +315,58 @@ def _pose_step(active: ActiveCommand, pose: Pose, q: tuple[float, ...], qd: tupl
     tau = min(max(tau, -limit), limit)
     return AxisOutput(tau=tau, holding=not valid, cmd_seq=active.seq if valid else -1, force_world=force,
                       stored_j=stored if energy else 0.0, posture_tank=tank)
+
+
+def _moment(pose: Pose, r: rotation.M3, w: scalar.Vec) -> tuple[scalar.Vec, float]:
+    """``M = m_spring(R, R_d) - B_r w`` at the end-point, and the orientation spring's energy (J)."""
+    mx = my = mz = 0.0
+    stored = 0.0
+    if pose.target is not None:
+        (mx, my, mz), stored = rotation.spring(r, pose.target, pose.rot_stiffness)
+    c = pose.rot_damping
+    return ((mx - (c[0] * w[0] + c[1] * w[1] + c[2] * w[2]), my - (c[3] * w[0] + c[4] * w[1] + c[5] * w[2]),
+             mz - (c[6] * w[0] + c[7] * w[1] + c[8] * w[2])), stored)
+
+
+def effort_change(new: ActiveCommand, current: ActiveCommand, q: tuple[float, ...], qd: tuple[float, ...],
+                  now_s: float, params: AxisParams) -> float:
+    """How far ``new`` would step the efforts from ``current`` at ``(q, qd)``: the largest change over every axis,
+    as a share of that axis's limit. Every axis computes it from every axis's effort (one pass of the whole arm),
+    so from the same state every axis makes the same choice between fading ``new`` in and taking it at once
+    (:data:`FADE_MIN_STEP`): a fade mixes two passive impedances only if every axis mixes them alike."""
+    kin = params.kin
+    x, v, w, cols, r = kin.columns(q, qd)
+    a = _efforts(new, q, qd, now_s, params, x, v, w, cols, r)
+    b = _efforts(current, q, qd, now_s, params, x, v, w, cols, r)
+    return max(abs(e - f) / lim for e, f, lim in zip(a, b, kin.effort_limit, strict=True))
+
+
+def _efforts(active: ActiveCommand, q: tuple[float, ...], qd: tuple[float, ...], now_s: float,
+             params: AxisParams, x: scalar.Vec, v: scalar.Vec, w: scalar.Vec, cols: list[tuple[float, ...]],
+             r: rotation.M3 | None) -> list[float]:
+    """Every axis's effort for ``active`` (and while it fades in, the mix), what :func:`step` gives each axis less
+    gravity and before the limits, from the whole arm's pass ``x, v, w, cols, r`` (``ArmModel.columns``)."""
+    if now_s > active.expires_at_s:
+        c = params.hold_damping_ns_per_m
+        return [-c * (j[0] * v[0] + j[1] * v[1] + j[2] * v[2]) for j in cols]
+    kin, pose = params.kin, active.pose
+    f = _end_point_force(active, x, v)
+    if pose is None:
+        tau = [j[0] * f[0] + j[1] * f[1] + j[2] * f[2] for j in cols]
+    else:
+        (mx, my, mz), _ = _moment(pose, r, w)  # type: ignore[arg-type]  # (a pose only on an arm that has r)
+        tau = [j[0] * f[0] + j[1] * f[1] + j[2] * f[2] + j[3] * mx + j[4] * my + j[5] * mz for j in cols]
+    if params.whole_arm and active.field.hills:  # (before the posture: it reads the pass's work data)
+        hills, _ = kin.link_hill_efforts(q, active.field.hills, None, after_tick=True)
+        tau = [a + b for a, b in zip(tau, hills, strict=True)]
+    if pose is not None and (pose.posture is not None or pose.posture_damping):
+        posture, _ = _posture_effort(active, pose, q, qd, kin)
+        tau = [a + b for a, b in zip(tau, posture, strict=True)]
+    if active.previous is not None:
+        old = _efforts(active.previous, q, qd, now_s, params, x, v, w, cols, r)
+        s = active.weight
+        tau = [s * a + (1.0 - s) * b for a, b in zip(tau, old, strict=True)]
+    return tau
 
 
 def _posture_effort(active: ActiveCommand, pose: Pose, q: tuple[float, ...], qd: tuple[float, ...],
