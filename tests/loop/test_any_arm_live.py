@@ -7,6 +7,8 @@ import sys
 
 import pytest
 
+from marble.services.axis.step import FADE_MIN_STEP
+
 pytestmark = pytest.mark.integration
 
 
@@ -18,6 +20,10 @@ def test_the_panda_runs_fig5_with_seven_axis_workers_reaching_every_target_witho
     assert r["max_speed_mps"] > 0.05, "the arm actually moved"
     assert r["speed_bound_violations"] == 0, "every state's speed is below the bound of the command in force"
     assert r["deadline_misses"] == {f"axis{i}": 0 for i in range(7)}, "seven axes, each answered every state"
+    fades = [f["fade_periods"] for f in r["axis_figures"].values()]
+    assert len(fades) == 7 and min(fades) > 0.9 * max(fades) > 0, f"every axis fades the same commands in: {fades}"
+    dropped = max(f["fade_dropped_share"] for f in r["axis_figures"].values())
+    assert dropped < FADE_MIN_STEP, f"a command left a full mix with {dropped:.2%} of the effort: a step"
 
 
 @pytest.mark.slow

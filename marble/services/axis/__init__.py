@@ -60,13 +60,16 @@ from marble.services.axis.envelope import Limiter
 from marble.services.axis.step import (
     FADE_MIN_STEP,
     FADE_PERIODS,
+    MAX_FADES,
     ActiveCommand,
     AxisParams,
     carry,
     compile_command,
     effort_change,
+    fade_depth,
     fade_in,
     fade_step,
+    oldest_share,
     pose_potential,
     step,
 )
@@ -190,6 +193,8 @@ class AxisWorker:
         self.too_stiff = 0  # commands refused because their damping rings at this period
         self.fade_periods = 0  # periods answered while a new command faded in
         self.fade_held = 0  # ... of them, those its share grew less than its filter's, not to raise the energy
+        self.fade_dropped = 0  # commands that came while MAX_FADES were mixed: the oldest of them left at once
+        self.fade_dropped_share = 0.0  # ... the largest share of the effort one of those had
         self.posture_scaled = 0  # periods a posture was scaled down, not to overdraw its energy account
         self._unchecked: T.ImpedanceCommand | None = None  # accepted before any state: checked at the first one
         self._undamped: T.ImpedanceCommand | None = None  # accepted before the period was known: checked once it is
@@ -245,6 +250,9 @@ class AxisWorker:
         if (current is not None and state is not None and current.seq != active.seq
                 and effort_change(active, current, state.q, state.qd, time.monotonic(), self.params) < FADE_MIN_STEP):
             current = None
+        if current is not None and current.seq != active.seq and fade_depth(current) >= MAX_FADES:
+            self.fade_dropped += 1  # the oldest of the mix goes at once: its share of the effort steps
+            self.fade_dropped_share = max(self.fade_dropped_share, oldest_share(current))
         self.active = fade_in(active, current)
         self.shell.cmd_seq = cmd.seq
         # the acknowledgement goes out at once: a command replaced within one tick is never echoed by an effort
@@ -368,7 +376,9 @@ class AxisWorker:
         figures = {"answered": float(self.answered), "refused_speed": float(self.refused),
                    "accepted_lowering_bound": float(self.lowered), "stale_dropped": float(self.stale),
                    "refused_too_stiff": float(self.too_stiff), "fade_periods": float(self.fade_periods),
-                   "fade_held_by_energy": float(self.fade_held), "posture_scaled": float(self.posture_scaled),
+                   "fade_held_by_energy": float(self.fade_held),
+                   "fade_dropped": float(self.fade_dropped), "fade_dropped_share": self.fade_dropped_share,
+                   "posture_scaled": float(self.posture_scaled),
                    "force_limited": float(lim.force_limited), "rate_limited": float(lim.rate_limited),
                    "max_force_n": lim.max_force_n}
         if self._fault is not None:

@@ -168,12 +168,26 @@ def fade_in(new: ActiveCommand, current: ActiveCommand | None) -> ActiveCommand:
     if current.seq == new.seq:  # its fade, if any, goes on
         return replace(new, previous=current.previous, weight=current.weight, energy_cap_j=current.energy_cap_j,
                        posture_tank=current.posture_tank)
-    depth, c = 1, current
-    while c.previous is not None:
-        depth, c = depth + 1, c.previous
-    if depth >= MAX_FADES:
+    if fade_depth(current) >= MAX_FADES:
         current = _drop_oldest(current)
     return replace(new, previous=replace(current, expires_at_s=math.inf), weight=0.0)
+
+
+def oldest_share(c: ActiveCommand) -> float:
+    """The share of the effort that the oldest command in ``c``'s mix has (what :func:`fade_in` drops beyond
+    :data:`MAX_FADES`; 1 for a command in force alone)."""
+    share = 1.0
+    while c.previous is not None:
+        share, c = share * (1.0 - c.weight), c.previous
+    return share
+
+
+def fade_depth(c: ActiveCommand | None) -> int:
+    """The commands in ``c``'s mix (0 for none, 1 for one in force alone)."""
+    depth = 0
+    while c is not None:
+        depth, c = depth + 1, c.previous
+    return depth
 
 
 def _drop_oldest(c: ActiveCommand) -> ActiveCommand:
