@@ -23,7 +23,9 @@ from marble.runtime.memory import MemoryNetwork
 from marble.runtime.service import CommonConfig, ServiceShell
 from marble.services.axis import FADE_ALPHA, AxisConfig, AxisWorker
 from marble.services.axis.step import (
+    FADE_DONE,
     FADE_PERIODS,
+    AxisOutput,
     AxisParams,
     compile_command,
     effort_change,
@@ -35,6 +37,7 @@ from marble.services.axis.step import (
 from marble.services.plant.model import ArmPlant, default_q0
 
 Q, QD = (0.2, 0.35, 0.65), (0.0, 0.0, 0.0)
+FILTER_PERIODS = math.ceil(FADE_PERIODS * math.log(1.0 / (1.0 - FADE_DONE)))  # 1 - exp(-n / 5) >= 0.99: 24
 REACH = T.ImpedanceCommand(seq=1, stamp_s=0.0, ttl_s=10.0, x0=(0.6, 0.0, 0.7),
                            damping=((20.0, 0, 0), (0, 20.0, 0), (0, 0, 20.0)),
                            fields=[T.Valley(centre=(0.6, 0.0, 0.7), k=300.0, fmax=15.0)])
@@ -138,7 +141,7 @@ def test_a_fade_held_by_the_energy_goes_on_as_the_damping_takes_it_out():
     _, _, weights, _ = run_fade(damping=3.0)
     filter_alone = [1.0 - (1.0 - FADE_ALPHA) ** i for i in range(len(weights))]
     held = [i for i, (w, f) in enumerate(zip(weights, filter_alone, strict=True)) if w < 1.0 and w < f - 1e-9]
-    assert held and held[0] < 35, "the energy held the share back while the filter alone would still have grown it"
+    assert held and held[0] < FILTER_PERIODS, "the energy held the share back where the filter alone grew it"
     assert 1.0 in weights, "... and it came in alone within 0.3 s"
 
 
@@ -180,7 +183,7 @@ def test_a_fade_well_under_the_speed_limits_energy_is_the_filter_alone():
     _, energy, weights, _ = run_fade(damping=3.0)
     _, _, free, cap = run_fade(damping=3.0, ceiling=2.0 * energy[0] + 2.0)
     assert cap == 2.0 * energy[0] + 2.0
-    assert free.index(1.0) == 35 < weights.index(1.0), "in force alone after the filter's 35 periods"
+    assert free.index(1.0) == FILTER_PERIODS < weights.index(1.0), "in force alone after the filter's periods"
 
 
 def _workers(n: int = 3) -> list[tuple[AxisWorker, ServiceShell]]:
@@ -268,3 +271,19 @@ def test_every_axis_effort_from_one_pass_is_what_each_axis_own_step_gives_it():
         largest = max(abs(d) / lim for d, lim in zip(each, r.effort_limit, strict=True))
         for p in params:  # every axis computes the same
             assert math.isclose(effort_change(a, b, q, qd, 0.0, p), largest, rel_tol=1e-9, abs_tol=1e-12)
+
+
+def test_the_last_step_of_a_fade_comes_only_as_far_as_the_energy_allows():
+    """From FADE_DONE on the rest of the share comes at once, and that step is bounded like any other: near the
+    ceiling the fade waits instead of completing over it."""
+    p = AxisParams(axis=1)
+    near_end = replace(fade_in(compile_command(HOLD, 0.0, p), compile_command(REACH, 0.0, p)), weight=0.988)
+    assert near_end.weight + FADE_ALPHA * (1.0 - near_end.weight) >= FADE_DONE, "the filter would complete it"
+    stored, rise, room = 3.0, 1.0, 0.005  # at rest: H = stored; the rest of the share would add 0.012 J, and
+    # the room takes the share past FADE_DONE (0.993), not to 1
+    out = AxisOutput(tau=0.0, holding=False, cmd_seq=2, force_world=(0.0, 0.0, 0.0), stored_j=stored, rise_j=rise)
+    held_back, held = fade_step(replace(near_end, energy_cap_j=stored + room), FADE_ALPHA, out, Q, QD, p.kin, 0.0)
+    assert held and held_back.previous is not None, "not in force alone yet"
+    assert (held_back.weight - near_end.weight) * rise <= room * (1 + 1e-9), "the share grew only as far as the room"
+    done, held = fade_step(replace(near_end, energy_cap_j=stored + 1.0), FADE_ALPHA, out, Q, QD, p.kin, 0.0)
+    assert not held and done.previous is None and done.weight == 1.0, "with room, in force alone"

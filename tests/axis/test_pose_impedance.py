@@ -244,6 +244,6 @@ def test_a_posture_command_fading_in_over_another_keeps_under_the_fades_ceiling_
         if math.isnan(cap) and active[0].energy_cap_j is not None:
             cap = active[0].energy_cap_j
         plant.step([o.tau for o in outs])
-    assert fading >= 35 and active[0].previous is None, "the second command faded in, and is in force alone"
+    assert fading >= 20 and active[0].previous is None, "the second command faded in, and is in force alone"
     assert lowest >= -0.01 * cap, f"an account overdrawn by {-lowest:.3g} J"
     assert worst <= 2e-3, f"the arm's energy rose {100 * worst:.2f} % over the fade's ceiling"

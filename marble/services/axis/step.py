@@ -27,6 +27,9 @@ from marble.messages.convert import to_point_field
 from marble.robot.arm import ArmModel, potential_floor
 from marble.robot.arm import arm_model as model_of
 
+# ``ArmModel.pose_tick``'s pass: end-point x, v, rotation (rows), angular velocity, the axis's 6-column, g_i
+PoseTick = tuple[scalar.Vec, scalar.Vec, rotation.M3, scalar.Vec, tuple[float, ...], float]
+
 
 @dataclass(frozen=True, slots=True)
 class AxisParams:
@@ -37,10 +40,12 @@ class AxisParams:
     model: str = "rrp"  # a shipped model or a URDF path; "rrp" is the paper's arm with ``arm``'s parameters
     kin: ArmModel = field(init=False, repr=False, compare=False)  # the model's tick, resolved once
     whole_arm: bool = field(init=False, repr=False, compare=False)  # the model's (ArmModel.whole_arm), per tick
+    posed: bool = field(init=False, repr=False, compare=False)  # the model has a pose tick (a chain on pinocchio)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "kin", model_of(self.model, self.arm))
         object.__setattr__(self, "whole_arm", self.kin.whole_arm)
+        object.__setattr__(self, "posed", hasattr(self.kin, "pose_tick"))
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,7 +158,7 @@ def carry(active: ActiveCommand, out: AxisOutput) -> ActiveCommand:
 
 
 FADE_PERIODS = 5.0  # a new command's gains and fields take over with this time constant, in periods
-FADE_DONE = 0.999  # ... and alone from this share on
+FADE_DONE = 0.99  # ... and the rest at once from this share on (a step of 1 % of the change: ~FADE_MIN_STEP's)
 MAX_FADES = 3  # commands fading into each other (the oldest is dropped beyond)
 FADE_MIN_STEP = 0.01  # a command that steps no axis's effort by this share of its limit comes in at once
 
@@ -200,7 +205,8 @@ def fade_step(active: ActiveCommand, alpha: float, out: AxisOutput, q: tuple[flo
               kin: ArmModel, ceiling_j: float) -> tuple[ActiveCommand, bool]:
     """One period of the filter at the state ``(q, qd)`` (``out``: :func:`step`'s output for it), and whether the
     energy held it back. The new command's share ``w`` grows by ``alpha`` of what is left (``alpha = 1 -
-    exp(-1 / FADE_PERIODS)``); from :data:`FADE_DONE` on it is in force alone.
+    exp(-1 / FADE_PERIODS)``); from :data:`FADE_DONE` on the rest comes at once (23 periods), and then it is in
+    force alone.
 
     The energy bounds the fade along the way, not only at its end. With ``H = T + w V_new + (1 - w) V_old`` (the
     kinetic energy and the mix's potential, each over its floor), the arm between two periods gives ``dH/dt =
@@ -218,6 +224,8 @@ def fade_step(active: ActiveCommand, alpha: float, out: AxisOutput, q: tuple[flo
     once, on every axis alike (the shell's choice, :func:`effort_change`)."""
     w = active.weight
     target = w + alpha * (1.0 - w)
+    if target >= FADE_DONE:  # the rest at once, as far as the energy allows, like any step of the share
+        target = 1.0
     cap = active.energy_cap_j
     rise = out.rise_j
     kinetic = None
@@ -232,23 +240,26 @@ def fade_step(active: ActiveCommand, alpha: float, out: AxisOutput, q: tuple[flo
         top = w + max(room, 0.0) / rise
         if top < target:
             target, held = top, True
-    if target >= FADE_DONE:
+    if target >= 1.0:
         return replace(active, previous=None, weight=1.0, energy_cap_j=None), held
     return replace(active, weight=target, energy_cap_j=cap), held
 
 
 def step(active: ActiveCommand | None, q: tuple[float, ...], qd: tuple[float, ...], now_s: float,
-         params: AxisParams, energy: bool = False) -> AxisOutput:
+         params: AxisParams, energy: bool = False, tick: PoseTick | None = None) -> AxisOutput:
     """One tick of one axis. ``active`` is the shell's state (the last accepted command). While it fades in over
     the one before, the effort is their mix, ``w tau_new + (1 - w) tau_previous``: every gain and field moves
     continuously from one command's to the next's. At a fixed ``w`` the mix of two passive impedances (the same
     arm, convex weights) is passive, its potential the mix of theirs; what a growing ``w`` adds, :func:`fade_step`
-    bounds (from this output's ``stored_j`` and ``rise_j``, given while fading or with ``energy``)."""
+    bounds (from this output's ``stored_j`` and ``rise_j``, given while fading or with ``energy``). The commands
+    of a mix share one pass of the arm's kinematics (``tick``: ``ArmModel.pose_tick``'s, made here)."""
     fading = active is not None and active.previous is not None
-    out = _step_one(active, q, qd, now_s, params, fading or energy)
+    if fading and tick is None and params.posed:
+        tick = params.kin.pose_tick(q, qd, params.axis)  # type: ignore[attr-defined]
+    out = _step_one(active, q, qd, now_s, params, fading or energy, tick)
     if not fading or out.holding:
         return out
-    old = step(active.previous, q, qd, now_s, params, True)  # type: ignore[union-attr]
+    old = step(active.previous, q, qd, now_s, params, True, tick)  # type: ignore[union-attr]
     w = active.weight  # type: ignore[union-attr]
     f, g = out.force_world, old.force_world
     force = (w * f[0] + (1 - w) * g[0], w * f[1] + (1 - w) * g[1], w * f[2] + (1 - w) * g[2])
@@ -258,12 +269,16 @@ def step(active: ActiveCommand | None, q: tuple[float, ...], qd: tuple[float, ..
 
 
 def _step_one(active: ActiveCommand | None, q: tuple[float, ...], qd: tuple[float, ...], now_s: float,
-              params: AxisParams, energy: bool = False) -> AxisOutput:
+              params: AxisParams, energy: bool = False, tick: PoseTick | None = None) -> AxisOutput:
     """One command's effort; with ``energy``, its ``stored_j`` too (from the same pass: the energy bound's count,
-    :func:`marble.robot.arm.speed_bound`, less the kinetic energy)."""
+    :func:`marble.robot.arm.speed_bound`, less the kinetic energy). ``tick``: the pass, if made already."""
     if active is not None and active.pose is not None and now_s <= active.expires_at_s:
-        return _pose_step(active, active.pose, q, qd, params, energy)
-    x, v, j, g = params.kin.tick(q, qd, params.axis)
+        return _pose_step(active, active.pose, q, qd, params, energy, tick)
+    if tick is None:
+        x, v, j, g = params.kin.tick(q, qd, params.axis)
+    else:
+        x, v, _, _, j6, g = tick
+        j = (j6[0], j6[1], j6[2])
     stored = 0.0
     if active is not None and now_s <= active.expires_at_s:
         valid = True
@@ -300,11 +315,11 @@ def _end_point_force(active: ActiveCommand, x: scalar.Vec, v: scalar.Vec) -> sca
 
 
 def _pose_step(active: ActiveCommand, pose: Pose, q: tuple[float, ...], qd: tuple[float, ...],
-               params: AxisParams, energy: bool = False) -> AxisOutput:
+               params: AxisParams, energy: bool = False, tick: PoseTick | None = None) -> AxisOutput:
     """The tick of a pose impedance (an arm of more than 3 axes: :func:`marble.messages.validate.check_impedance`
     refuses one for fewer): the wrench ``(F, M)`` through this axis's 6-column, plus the posture's share."""
     kin = params.kin
-    x, v, r, w, j, g = kin.pose_tick(q, qd, params.axis)  # type: ignore[attr-defined]
+    x, v, r, w, j, g = kin.pose_tick(q, qd, params.axis) if tick is None else tick  # type: ignore[attr-defined]
     force = _end_point_force(active, x, v)
     (mx, my, mz), stored = _moment(pose, r, w)
     tau = (j[0] * force[0] + j[1] * force[1] + j[2] * force[2]) + (j[3] * mx + j[4] * my + j[5] * mz)
