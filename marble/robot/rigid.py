@@ -177,7 +177,7 @@ class Robot:
         origin), not the end-point's: ``J_tip = X J`` with ``X`` the invertible shift of a twist from the origin
         to the end-point, so ``J_tip^T Lambda_tip J_tip = J^T Lambda J`` (the projection is the one onto
         ``null(J)``, orthogonal in the metric ``M``, which ``X`` leaves as it is). ``M^-1`` comes from pinocchio's
-        ``computeMinverse`` (both triangles in pin 4.1.0). 16 us for the Panda, 38 us through the end-point's
+        ``computeMinverse`` (both triangles in pin 4.1.0). 25 us for the Panda, 38 us through the end-point's
         Jacobian and ``M`` solved (``benchmarks/axis_effort.py``; ``tests/robot`` checks the two agree)."""
         m, data = self.model, self.data
         qa = np.asarray(q, dtype=float)

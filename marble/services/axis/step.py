@@ -205,7 +205,7 @@ def fade_step(active: ActiveCommand, alpha: float, out: AxisOutput, q: tuple[flo
               kin: ArmModel, ceiling_j: float) -> tuple[ActiveCommand, bool]:
     """One period of the filter at the state ``(q, qd)`` (``out``: :func:`step`'s output for it), and whether the
     energy held it back. The new command's share ``w`` grows by ``alpha`` of what is left (``alpha = 1 -
-    exp(-1 / FADE_PERIODS)``); from :data:`FADE_DONE` on the rest comes at once (23 periods), and then it is in
+    exp(-1 / FADE_PERIODS)``); from :data:`FADE_DONE` on the rest comes at once (24 periods), and then it is in
     force alone.
 
     The energy bounds the fade along the way, not only at its end. With ``H = T + w V_new + (1 - w) V_old`` (the
