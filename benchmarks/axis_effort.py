@@ -23,11 +23,10 @@ Prints the best of 5 rounds per cell, us per tick. The issue's bound: <= 30 us f
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 import numpy as np
-from machine import best_us
+from machine import best_us, micro_args
 
 from marble import robot
 from marble.core import rotation, scalar
@@ -64,10 +63,7 @@ def hand_tick(q: tuple[float, float, float], qd: tuple[float, float, float], axi
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0], epilog=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--repeat", type=int, default=5000, help="ticks per timing round (default: %(default)s)")
-    args = p.parse_args(argv)
+    args = micro_args(__doc__, argv, 5000, "ticks")
     print(f"{'model':<6} {'axes':>4}  {'hand-derived':>12}  {'pin, 2 calls':>12}  {'pin, 1 pass':>11}  "
           f"{'plain floats':>12}   us per tick, best of 5 rounds")
     for name in ("rrp", "ur5", "panda"):

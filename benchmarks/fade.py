@@ -17,13 +17,12 @@ Prints the best of 5 rounds per cell, us.
 
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from dataclasses import replace
 
 import numpy as np
-from machine import best_us
+from machine import best_us, micro_args
 
 from marble import robot
 from marble.messages import types as T
@@ -34,10 +33,7 @@ from marble.services.supervisor.policy import PolicyParams, reach_command
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0], epilog=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--repeat", type=int, default=2000, help="calls per timing round (default: %(default)s)")
-    args = p.parse_args(argv)
+    args = micro_args(__doc__, argv, 2000, "calls")
     print(f"{'model':<6} {'in force alone':>14} {'fading':>7} {'two passes':>11} {'fade_step':>10} "
           f"{'effort_change':>14} {'own axis':>9}   us per call, best of 5 rounds")
     for model in ("rrp", "panda"):

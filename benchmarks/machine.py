@@ -3,6 +3,7 @@ best mean time of a call."""
 
 from __future__ import annotations
 
+import argparse
 import os
 import time
 from collections.abc import Callable
@@ -12,7 +13,16 @@ import psutil
 from marble.runtime.service import steal_ticks
 from marble.tools.soak.data import nearest_rank, service_name
 
-__all__ = ["TreeCpu", "best_us", "nearest_rank", "steal_percent", "steal_ticks"]
+__all__ = ["TreeCpu", "best_us", "micro_args", "nearest_rank", "steal_percent", "steal_ticks"]
+
+
+def micro_args(doc: str, argv: list[str] | None, repeat: int, what: str = "calls") -> argparse.Namespace:
+    """A micro-benchmark's command line: ``--help`` from its docstring ``doc``, ``--repeat`` (``what`` per timing
+    round, ``repeat`` by default)."""
+    p = argparse.ArgumentParser(description=doc.splitlines()[0], epilog=doc,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--repeat", type=int, default=repeat, help=f"{what} per timing round (default: %(default)s)")
+    return p.parse_args(argv)
 
 
 def best_us(fn: Callable[[], object], repeat: int, rounds: int = 5) -> float:
