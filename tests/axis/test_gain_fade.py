@@ -204,27 +204,30 @@ def _spring_at(seq: int, x0: tuple[float, float, float]) -> T.ImpedanceCommand:
                               damping=((20.0, 0, 0), (0, 20.0, 0), (0, 0, 20.0)))
 
 
-def _re_command(offset_m: float) -> list[AxisWorker]:
+X_AT_Q, _, _JAC = scalar.kinematics(Q, QD, ArmParams())
+
+
+def _state(w: AxisWorker, shell: ServiceShell, seq: int) -> None:
+    """The arm at rest at ``Q`` (state ``seq``), answered by ``w``."""
+    w.on_state(_sample(T.PlantState(seq=seq, t_s=seq * 1e-3, stamp_s=time.time(), q=Q, qd=QD, x=X_AT_Q,
+                                    v=(0, 0, 0), f_contact=(0, 0, 0), f_ext=(0, 0, 0), cmd_seq=-1, tau=(0, 0, 0)),
+                       keys.state(shell.robot)))
+
+
+def _re_command(offset_m: float) -> list[tuple[AxisWorker, ServiceShell]]:
     """Three axis workers of the R-R-P arm at rest at ``Q``, a spring at the end-point, then the same spring
     moved ``offset_m`` along the arm's radius: a step of the slide's effort (``k * offset``) and of no other."""
-    x, _, jac = scalar.kinematics(Q, QD, ArmParams())
-    radial = jac[2]  # the slide's column: the unit radius, orthogonal to the two turning axes' columns
+    radial = _JAC[2]  # the slide's column: the unit radius, orthogonal to the two turning axes' columns
     workers = _workers()
     for w, shell in workers:
-
-        def state(seq: int) -> None:
-            w.on_state(_sample(T.PlantState(seq=seq, t_s=seq * 1e-3, stamp_s=time.time(), q=Q, qd=QD, x=x,  # noqa: B023
-                                            v=(0, 0, 0), f_contact=(0, 0, 0), f_ext=(0, 0, 0), cmd_seq=-1,
-                                            tau=(0, 0, 0)), keys.state(shell.robot)))  # noqa: B023
-
-        state(1)
-        state(2)  # two states: the period is known
-        w.take_command(_sample(_spring_at(1, x), keys.impedance(shell.robot)))
-        state(3)  # the spring in force
-        moved = tuple(a + offset_m * b for a, b in zip(x, radial, strict=True))
+        _state(w, shell, 1)
+        _state(w, shell, 2)  # two states: the period is known
+        w.take_command(_sample(_spring_at(1, X_AT_Q), keys.impedance(shell.robot)))
+        _state(w, shell, 3)  # the spring in force
+        moved = tuple(a + offset_m * b for a, b in zip(X_AT_Q, radial, strict=True))
         w.take_command(_sample(_spring_at(2, moved), keys.impedance(shell.robot)))  # type: ignore[arg-type]
         assert w.active is not None and w.active.seq == 2, "the second command is taken"
-    return [w for w, _ in workers]
+    return workers
 
 
 def test_a_re_command_that_steps_one_axis_effort_fades_in_on_every_axis_alike():
@@ -232,18 +235,23 @@ def test_a_re_command_that_steps_one_axis_effort_fades_in_on_every_axis_alike():
     fades it in with the same share, so the arm mixes the two impedances as one (before, each axis judged its own
     step and the turning axes took the new spring at once while the slide faded it in)."""
     workers = _re_command(0.02)
-    assert all(w.active.previous is not None for w in workers), "every axis fades it in"  # type: ignore[union-attr]
-    assert len({w.active.weight for w in workers}) == 1  # type: ignore[union-attr]
+    assert all(w.active.previous is not None for w, _ in workers), "every axis fades it in"  # type: ignore[union-attr]
+    for seq in range(4, 9):  # five periods of the fade
+        for w, shell in workers:
+            _state(w, shell, seq)
+        weights = {w.active.weight for w, _ in workers}  # type: ignore[union-attr]
+        assert len(weights) == 1 and 0.0 < weights.pop() < 1.0, "every axis gives it the same share, on its way"
 
 
 def test_a_re_command_that_steps_no_axis_effort_by_one_percent_comes_in_at_once_on_every_axis():
     workers = _re_command(0.002)  # 0.6 N at the slide: 0.3 % of its limit
-    assert all(w.active.previous is None for w in workers), "at once on every axis"  # type: ignore[union-attr]
+    assert all(w.active.previous is None for w, _ in workers), "at once on every axis"  # type: ignore[union-attr]
 
 
 def test_every_axis_effort_from_one_pass_is_what_each_axis_own_step_gives_it():
     """What every axis judges a new command by (:func:`effort_change`) is each axis's own effort: a pose command
-    with a posture and an invader's hill on the links, fading in over another, on the Panda, moving."""
+    with a posture and an invader's hill on the links, fading in over another, on the Panda, moving. (And a
+    mix's tick, its commands on one pass, is the mix of their ticks.)"""
     r = robot.load("panda")
     q = tuple((np.array(default_q0(r.description)) + 0.1).tolist())
     qd = tuple(np.linspace(-0.4, 0.4, r.n).tolist())
@@ -266,6 +274,9 @@ def test_every_axis_effort_from_one_pass_is_what_each_axis_own_step_gives_it():
                                                                                     params[0]))
     mid = replace(fade_in(new, old), weight=0.3)
     assert effort_change(new, old, q, qd, 0.0, params[0]) > 0.001, "the two commands differ"
+    for p in params:  # the mix's two commands on one pass of the kinematics: each on a pass of its own
+        mixed = 0.3 * step(new, q, qd, 0.0, p).tau + 0.7 * step(old, q, qd, 0.0, p).tau
+        assert math.isclose(step(mid, q, qd, 0.0, p).tau, mixed, rel_tol=1e-9, abs_tol=1e-12)
     for a, b in ((mid, old), (new, mid)):
         each = [step(a, q, qd, 0.0, p).tau - step(b, q, qd, 0.0, p).tau for p in params]
         largest = max(abs(d) / lim for d, lim in zip(each, r.effort_limit, strict=True))

@@ -60,13 +60,12 @@ from marble.services.axis.envelope import Limiter
 from marble.services.axis.step import (
     FADE_MIN_STEP,
     FADE_PERIODS,
-    MAX_FADES,
     ActiveCommand,
     AxisParams,
     carry,
     compile_command,
+    drops_oldest,
     effort_change,
-    fade_depth,
     fade_in,
     fade_step,
     oldest_share,
@@ -250,9 +249,9 @@ class AxisWorker:
         if (current is not None and state is not None and current.seq != active.seq
                 and effort_change(active, current, state.q, state.qd, time.monotonic(), self.params) < FADE_MIN_STEP):
             current = None
-        if current is not None and current.seq != active.seq and fade_depth(current) >= MAX_FADES:
+        if drops_oldest(active, current):
             self.fade_dropped += 1  # the oldest of the mix goes at once: its share of the effort steps
-            self.fade_dropped_share = max(self.fade_dropped_share, oldest_share(current))
+            self.fade_dropped_share = max(self.fade_dropped_share, oldest_share(current))  # type: ignore[arg-type]
         self.active = fade_in(active, current)
         self.shell.cmd_seq = cmd.seq
         # the acknowledgement goes out at once: a command replaced within one tick is never echoed by an effort

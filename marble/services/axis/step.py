@@ -173,9 +173,15 @@ def fade_in(new: ActiveCommand, current: ActiveCommand | None) -> ActiveCommand:
     if current.seq == new.seq:  # its fade, if any, goes on
         return replace(new, previous=current.previous, weight=current.weight, energy_cap_j=current.energy_cap_j,
                        posture_tank=current.posture_tank)
-    if fade_depth(current) >= MAX_FADES:
+    if drops_oldest(new, current):
         current = _drop_oldest(current)
     return replace(new, previous=replace(current, expires_at_s=math.inf), weight=0.0)
+
+
+def drops_oldest(new: ActiveCommand, current: ActiveCommand | None) -> bool:
+    """Whether :func:`fade_in` of ``new`` over ``current`` makes the oldest of the mix leave at once (a new
+    command over :data:`MAX_FADES` mixed already)."""
+    return current is not None and current.seq != new.seq and fade_depth(current) >= MAX_FADES
 
 
 def oldest_share(c: ActiveCommand) -> float:
