@@ -42,7 +42,7 @@ class ArmModel(Protocol):
     q_max: tuple[float, ...]
     shoulder: V3  # the workspace's centre (the second joint's origin at q = 0; the R-R-P arm's shoulder), m
     reach_m: float  # no point of the end-point's path is farther than this from the shoulder
-    # hills act on every link, not only the end-point (every arm but the paper's, whose figures stay as they are)
+    # hills act on every link, not only the end-point (every model; off only where a test shows what it does)
     whole_arm: bool
 
     def tick(self, q: Joints, qd: Joints, axis: int) -> tuple[V3, V3, V3, float]:
@@ -146,7 +146,7 @@ class RRPArm:
         self.q_max = tuple(params.q_max)
         self.shoulder = (0.0, 0.0, params.shoulder_height_m)
         self.reach_m = params.q_max[2]
-        self.whole_arm = False
+        self.whole_arm = True
 
     def tick(self, q: Joints, qd: Joints, axis: int) -> tuple[V3, V3, V3, float]:
         x, v, jac = scalar.kinematics(q, qd, self.params)  # type: ignore[arg-type]

@@ -1,13 +1,16 @@
-"""One axis worker's step: tau_i = J_i(q) . F + g_i(q), holding after the time-to-live, limits, no NaN."""
+"""One axis worker's step: tau_i = J_i(q) . F + g_i(q) (+ the hills on the links), holding after the time-to-live,
+limits, no NaN."""
 
 import math
 
 import numpy as np
 import pytest
 
+from marble import robot
 from marble.core import arm as A
 from marble.core import fields as F
 from marble.messages import types as T
+from marble.robot import links
 from marble.services.axis.step import AxisParams, compile_command, step
 
 Q = (0.2, 0.35, 0.65)
@@ -32,11 +35,15 @@ def reference_force(cmd: T.ImpedanceCommand, q, qd) -> np.ndarray:
     return F.impedance_force(f, np.array(cmd.damping), np.zeros(3), x, v)
 
 
-def test_three_axis_efforts_together_put_the_commanded_force_on_the_end_point():
+def test_three_axis_efforts_together_put_the_commanded_force_on_the_end_point_and_the_hill_on_the_boom():
     cmd = command()
     tau = [step(compile_command(cmd, 0.0, AxisParams(axis=i)), Q, QD, 0.05, AxisParams(axis=i)).tau for i in range(3)]
-    expected = A.joint_efforts(np.array(Q), reference_force(cmd, Q, QD)) + A.gravity_effort(np.array(Q))
-    np.testing.assert_allclose(tau, expected, rtol=1e-10, err_msg="tau = J^T F + g(q), axis by axis")
+    # the hill (0.25 m range) reaches the boom too: its push there, from the vectorised pinocchio reference
+    on_links, phi = links.link_hill_efforts_np(robot.load("rrp"), Q, [(0.45, 0.05, 0.7, 5.0, 0.25**2)],
+                                               radius_m=links.link_radius_m("rrp"))
+    assert phi > 0.0 and np.abs(on_links).max() > 1.0, "the hill reaches the boom (else this checks nothing new)"
+    expected = A.joint_efforts(np.array(Q), reference_force(cmd, Q, QD)) + on_links + A.gravity_effort(np.array(Q))
+    np.testing.assert_allclose(tau, expected, rtol=1e-10, err_msg="tau = J^T F + hills on links + g(q), axis by axis")
 
 
 def test_a_command_past_its_time_to_live_makes_the_axis_hold_with_damping_only():

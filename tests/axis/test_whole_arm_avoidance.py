@@ -1,5 +1,5 @@
 """Whole-arm avoidance: an invader that comes at the Panda's elbow meets the hill on the elbow's links and is kept
-out, while the hand holds its target; with the hills on the end-point only (the paper's arm's rule) the same
+out, while the hand holds its target; with the hills on the end-point only (the paper's rule) the same
 invader runs into the elbow. Closed loop in lockstep without a bus: the plant and the seven per-axis steps."""
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ def elbow_run(whole_arm: bool, seconds: float = 3.0) -> float:
     hand = r.fk(q0)
     start, velocity = elbow + np.array([0.0, 0.35, 0.0]), np.array([0.0, -0.1, 0.0])  # at the elbow from the side
     params = [AxisParams(axis=i, model="panda") for i in range(7)]
-    for p in params:  # the switch the paper's arm has off (its figures stay as they were)
+    for p in params:  # the model's switch (on for every model), off to show what the links' hills do
         object.__setattr__(p, "whole_arm", whole_arm)
     worst = np.inf
     for k in range(int(seconds * 1000)):

@@ -158,16 +158,23 @@ def test_logic_draws_at_50_hz_slices_at_10_hz_and_keeps_every_scalar_it_plots():
     assert len(bound) == 1 and bound[0] > 0.0, "one energy bound per command"
 
 
-def test_energy_bound_logged_is_the_cores_bound_for_the_command_and_state():
+def test_energy_bound_logged_is_the_cores_bound_for_the_command_and_state_with_the_hill_on_the_boom():
+    from marble import robot
     from marble.core import energy
     from marble.messages.convert import to_field
+    from marble.robot import links
 
     logic = DashboardLogic(Boundary("test"))
     q, qd = (0.1, 0.3, 0.6), (0.2, 0.0, 0.1)
     _, batch = logic.ingest({"state": [state(5, q, qd)], "command": [reach()]})
     cmd = logic.command
     assert cmd is not None
-    expected = energy.command_speed_bound(to_field(cmd), np.asarray(q), np.asarray(qd))
+    end_point = energy.command_speed_bound(to_field(cmd), np.asarray(q), np.asarray(qd))
+    # the hill (0.55, 0, 0.7), 0.2 m, also holds a potential on the boom: the bound counts it (numpy reference)
+    _, phi = links.link_hill_efforts_np(robot.load("rrp"), q, [(0.55, 0.0, 0.7, 8.0, 0.2**2)],
+                                        radius_m=link_radius_m("rrp"))
+    assert phi > 0.01, "the hill reaches the boom (else this checks nothing the end-point's bound does not)"
+    expected = math.sqrt(end_point**2 + 2.0 * phi / arm.min_end_point_mass())
     assert batch.series["plots/speed/energy_bound"][1] == [pytest.approx(expected)]
 
 

@@ -1,4 +1,5 @@
-"""The paper's Fig. 5 as separate processes over real zenoh: targets reached, invaders avoided, speed bounded."""
+"""The paper's Fig. 5 as separate processes over real zenoh: targets reached, invaders avoided by the end-point
+and by every link (the invader sweeps through the boom's place too), speed bounded."""
 
 import signal
 import time
@@ -18,6 +19,7 @@ def test_lockstep_invader_scenario_reaches_every_target_without_collision_below_
     assert r["targets_reached"] == r["targets_total"] == 5, f"every target acquired:\n{out}"
     assert r["collisions"] == 0, f"the end-point never entered an invader:\n{out}"
     assert r["min_clearance_m"] is not None and r["min_clearance_m"] > 0.0, out
+    assert r["link_collisions"] == 0 and r["min_link_clearance_m"] > 0.0, f"neither the column nor the boom:\n{out}"
     assert r["max_speed_mps"] > 0.05, "the arm actually moved"
     assert r["max_speed_mps"] < r["speed_bound_mps"], "kinetic + potential energy never grows: speed stays bounded"
     assert r["speed_bound_violations"] == 0, "every state's speed is below the bound of the command in force"

@@ -160,17 +160,15 @@ def report(sup: Supervisor, children: Children, wall_s: float) -> dict[str, obje
 def summary_text(r: dict[str, object]) -> str:
     lat = r["cycle_latency_us"]
     assert isinstance(lat, dict)
-    clearance = r["min_clearance_m"]
-    assert clearance is None or isinstance(clearance, float)
     return "\n".join(
         [
             f"marble: {r['scenario']} scenario, {r['clock']} clock at {r['rate_hz']:g} Hz",
             f"  simulated {r['duration_s']:.2f} s in {r['wall_s']:.2f} s wall ({r['realtime_factor']:.2f}x real time), "
             f"{r['cycles']} cycles",
             f"  targets reached     {r['targets_reached']} of {r['targets_total']}",
-            f"  collisions          {r['collisions']}   (min clearance "
-            f"{'n/a' if clearance is None else f'{clearance * 1000:.0f} mm'}"
-            f"{_by_invader(r)})",
+            f"  collisions          {r['collisions']}   (min clearance {_mm(r['min_clearance_m'])}{_by_invader(r)})",
+            f"  link collisions     {r['link_collisions']}   (min clearance {_mm(r['min_link_clearance_m'])}, "
+            f"every link as a capsule)",
             f"  top speed           {r['max_speed_mps']:.3f} m/s  (energy bound {r['speed_bound_mps']:.3f} m/s, "
             f"{r['speed_bound_violations']} violations)",
             f"  deadline misses     {r['cycles_missed']} cycles ({100 * float(r['miss_rate']):.3f} %), per axis "  # type: ignore[arg-type]
@@ -180,6 +178,10 @@ def summary_text(r: dict[str, object]) -> str:
             f"  safe stops {r['safe_stops']}, restarts {r['restarts']}, rejected messages {r['rejected_messages']}",
         ]
     )
+
+
+def _mm(metres: object) -> str:
+    return "n/a" if not isinstance(metres, float) else f"{metres * 1000:.0f} mm"
 
 
 def _by_invader(r: dict[str, object]) -> str:
