@@ -223,9 +223,57 @@ class RRPArm:
 
     def link_hill_efforts(self, q: Joints, hills: Sequence[links.Hill], axis: int | None = None,
                           after_tick: bool = False) -> tuple[list[float], float]:
+        if axis is not None:  # an axis's tick: the closed form (its test reference: the chain's form below)
+            return self._axis_link_effort(q, hills, axis)
         points, rows = self._chain(q)
         tau, phi, _ = links.hill_efforts(points, lambda: rows, self._links, hills, axis=axis)
         return tau, phi
+
+    def _axis_link_effort(self, q: Joints, hills: Sequence[links.Hill], axis: int) -> tuple[list[float], float]:
+        """:func:`marble.robot.links.hill_efforts` for one axis of this arm, in closed form (2-3x faster: an
+        axis's tick). The column (base to shoulder) moves with no joint: a potential, no effort. The boom's point
+        ``P = S + t (X - S)`` nearest a hill moves with the azimuth as ``z x P``, the elevation as ``w x (P - S)``,
+        ``w = (sin theta, -cos theta, 0)``, and the slide as ``t e``; the end-point's own hill is taken off (it acts
+        through the end-point's impedance already) through the same columns at ``t = 1``."""
+        theta, phi_e, r = float(q[0]), float(q[1]), float(q[2])
+        ct, st, cp, sp = math.cos(theta), math.sin(theta), math.cos(phi_e), math.sin(phi_e)
+        hgt = self.params.shoulder_height_m
+        ex, ey, ez = cp * ct, cp * st, sp  # the boom's direction
+        rho = self._links.radius_max_m
+        tau = 0.0
+        phi = 0.0
+        for cx, cy, cz, h, r2 in hills:
+            big_r = math.sqrt(r2)
+            rr = (big_r + rho) * (big_r + rho)
+            # the column: (0, 0, 0) to (0, 0, hgt)
+            tz = cz / hgt if hgt > 0.0 else 0.0
+            tz = 0.0 if tz < 0.0 else (1.0 if tz > 1.0 else tz)
+            dz = tz * hgt - cz
+            u = 1.0 - (cx * cx + cy * cy + dz * dz) / rr
+            if u > 0.0:
+                phi += h * u * u * u
+            # the boom: S = (0, 0, hgt) to X = S + r e
+            t = ((cx * ex + cy * ey + (cz - hgt) * ez) / r) if r > 0.0 else 0.0
+            t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+            for k, s_r2 in ((t, rr), (1.0, -r2)):  # the boom's nearest point, then the end-point's hill off
+                a = k * r  # P - S = a e
+                px, py, pz = a * ex, a * ey, hgt + a * ez
+                dx, dy, dz = px - cx, py - cy, pz - cz
+                u = 1.0 - (dx * dx + dy * dy + dz * dz) / abs(s_r2)
+                if u <= 0.0:
+                    continue
+                phi += h * u * u * u if s_r2 > 0.0 else -h * u * u * u
+                s = 6.0 * h * u * u / s_r2
+                fx, fy, fz = s * dx, s * dy, s * dz
+                if axis == 0:  # z x P
+                    tau += fy * px - fx * py
+                elif axis == 1:  # w x (P - S) = a (w x e), w x e = (-ct sp, -st sp, cp)
+                    tau += a * (-fx * ct * sp - fy * st * sp + fz * cp)
+                else:  # the slide moves P by k e
+                    tau += k * (fx * ex + fy * ey + fz * ez)
+        efforts = [0.0, 0.0, 0.0]
+        efforts[axis] = tau
+        return efforts, phi
 
     def reach_reason(self, target: Sequence[float], margin_m: float = 0.0) -> str | None:
         arm = self.params

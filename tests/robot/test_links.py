@@ -78,6 +78,23 @@ def test_the_paper_arms_hand_derived_links_equal_pinocchios():
     assert arm.link_radii().tolist() == [0.04, 0.04], "the column and the boom"
 
 
+def test_the_paper_arms_closed_form_axis_efforts_equal_its_chain_form():
+    """An axis's tick takes its link effort in closed form (RRPArm._axis_link_effort); the chain's form is its
+    reference, itself equal to pinocchio's (above). Hills near the column, along the boom and past the hand."""
+    arm = arm_model("rrp")
+    reached = 0
+    for _ in range(200):
+        q = RNG.uniform(arm.q_min, arm.q_max)
+        hills = hills_near(arm.points(q), 2)
+        tau, phi = arm.link_hill_efforts(q, hills)  # every axis: the chain's form
+        for i in range(3):
+            own, phi_i = arm.link_hill_efforts(q, hills, i)
+            assert abs(own[i] - tau[i]) < 1e-9 * (1.0 + abs(tau[i])) and abs(phi_i - phi) < 1e-9 * (1.0 + phi)
+            assert own[:i] + own[i + 1:] == [0.0, 0.0], "an axis's own effort only"
+        reached += any(abs(t) > 1e-3 for t in tau)
+    assert reached > 100, "most poses had a hill pushing some axis"
+
+
 def test_coincident_joint_origins_make_no_link():
     assert len(links.robot_links(robot.load("panda")).links) == 6, "panda: 9 points, joints 1-2 and 5-6 coincide"
     segs = arm_model("panda").link_segments([0.0] * 7)
