@@ -29,7 +29,7 @@ def busy_supervisor() -> SimpleNamespace:
     """A supervisor late in a long, bad run: every figure at its widest."""
     deadline = SimpleNamespace(cycles_missed=123_456, cycles=9_876_543, latency_us=SimpleNamespace(p99=12_345.0))
     monitor = SimpleNamespace(deadline=deadline, state=SimpleNamespace(t_s=98_765.4), max_speed=12.34, max_bound=56.78,
-                              min_clearance=1.234, collisions=1234)
+                              min_clearance=1.234, collisions=1234, link_collisions=5678)
     return SimpleNamespace(monitor=monitor, scenario=SimpleNamespace(targets=[None] * 12), target_index=11,
                            mode="safe_stop", targets_reached=11)
 
@@ -51,8 +51,8 @@ def test_marble_ups_progress_line_shows_every_figure_where_there_is_room():
     fields = progress_fields(busy_supervisor())  # type: ignore[arg-type]
     assert fields is not None
     line = logs.fit(fields, 200)
-    for needle in ("target 12/12", "miss 1.25%", "collisions 1234", "clear 1234mm", "p99 12345us",
-                   "speed 12.34/56.78m/s", "reached 11"):
+    for needle in ("target 12/12", "miss 1.25%", "collisions 1234", "clear 1234mm", "link collisions 5678",
+                   "p99 12345us", "speed 12.34/56.78m/s", "reached 11"):
         assert needle in line, f"{needle!r} in {line!r}"
 
 

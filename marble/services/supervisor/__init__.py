@@ -55,8 +55,8 @@ def progress_fields(sup: Supervisor) -> list[str] | None:
     clearance = f"{1000 * m.min_clearance:.0f}mm" if math.isfinite(m.min_clearance) else "-"
     return [f"t {st.t_s:.1f}s", sup.mode, f"target {min(sup.target_index + 1, targets)}/{targets}",
             f"miss {100 * dl.cycles_missed / max(1, dl.cycles):.2f}%", f"collisions {m.collisions}",
-            f"clear {clearance}", f"p99 {dl.latency_us.p99:.0f}us", f"speed {m.max_speed:.2f}/{m.max_bound:.2f}m/s",
-            f"reached {sup.targets_reached}"]
+            f"clear {clearance}", f"link collisions {m.link_collisions}", f"p99 {dl.latency_us.p99:.0f}us",
+            f"speed {m.max_speed:.2f}/{m.max_bound:.2f}m/s", f"reached {sup.targets_reached}"]
 
 
 async def progress(sup: Supervisor, stop: asyncio.Event) -> None:
