@@ -187,6 +187,19 @@ def invader_arrays(inv: InvaderSet, dt_s: float = 0.0) -> tuple[np.ndarray, np.n
     return c.reshape(-1, 3), np.array([i.radius for i in inv.invaders], dtype=float)
 
 
+def state_links_clearance(t_s: float, segments: Callable[[], Sequence[tuple[Point, Point]]],
+                          radii: Sequence[float], inv: InvaderSet | None) -> float | None:
+    """The links' clearance of a state at ``t_s`` (``segments()``: its links' ends, computed only when the
+    invaders say something about the state), by :func:`state_clearance`'s rules: None when there are no invaders
+    yet, or they are of another plant's clock."""
+    if inv is None or not inv.invaders:
+        return None
+    lead = inv.t_s - t_s
+    if lead > OTHER_CLOCK_S:
+        return None
+    return links_clearance(segments(), radii, inv, max(0.0, -lead))
+
+
 class LinkCollisionCount:
     """The links' clearance and collisions over a stream of observed states: one collision per entry of any link
     into any invader. Counted simply, not by who moved (a link's own speed toward the invader is not in the
@@ -204,12 +217,9 @@ class LinkCollisionCount:
         """Take the links of one state at time ``t_s`` (``segments()``: the k links' ends, computed only when
         invaders say something about the state); their clearance (None when none does: none yet, or of another
         plant's clock, as :func:`state_clearance`)."""
-        if inv is None or not inv.invaders:
+        c = state_links_clearance(t_s, segments, radii, inv)
+        if c is None:
             return None
-        lead = inv.t_s - t_s
-        if lead > OTHER_CLOCK_S:
-            return None
-        c = links_clearance(segments(), radii, inv, max(0.0, -lead))
         self.min_clearance = min(self.min_clearance, c)
         hit = c < 0.0
         if hit and not self._inside:

@@ -218,3 +218,18 @@ def test_every_axis_of_a_seven_axis_arm_is_plotted():
     assert [batch.series[f"plots/effort/axis{i}"][1] for i in range(7)] == [[float(i)] for i in range(7)], \
         "one effort plot per axis, with the plant's applied effort"
     assert batch.series["plots/misses"][1] == [(0.0,) * 6 + (10.0,)], "missed periods of all seven axes"
+
+
+def test_the_clearance_plot_shows_the_end_points_and_the_nearest_links_distance_to_the_invader():
+    h = arm.ArmParams().shoulder_height_m
+    q = (0.0, 0.0, 0.6)  # the boom level along x, from (0, 0, h) to the hand at (0.6, 0, h)
+    inv = T.Invaders(seq=1, stamp_s=0.0, t_s=0.0, invaders=[
+        T.Invader(id=1, position=(0.3, 0.0, h + 0.2), velocity=(0.0, 0.0, 0.0), radius=0.05)])  # over the boom
+    logic = DashboardLogic(Boundary("test"))
+    _, batch = logic.ingest({"invaders": [Sample("marble/a/invaders", encode(inv))], "state": [state(0, q)]})
+    (t_s,), ((hand, links),) = batch.series["plots/clearance"]
+    assert t_s == 0.0
+    assert hand == pytest.approx(math.hypot(0.3, 0.2) - 0.05), "the hand: a point"
+    assert links == pytest.approx(0.2 - 0.05 - link_radius_m("rrp")), "the boom's capsule, 20 cm under the centre"
+    _, none_yet = DashboardLogic(Boundary("test")).ingest({"state": [state(0, q)]})
+    assert "plots/clearance" not in none_yet.series, "no invader yet: no clearance to draw"

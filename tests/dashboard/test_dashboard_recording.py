@@ -23,7 +23,7 @@ def test_recording_has_the_blueprinted_entities(invader_recording):
     paths = set(entity_paths(invader_recording.rrd))
     expected = {f"/{p}" for p in E.values() if p not in ("world/walls", "log/errors")}  # no wall, no rejection
     expected |= {"/plots/effort/axis0", "/plots/effort/axis1", "/plots/effort/axis2", "/plots/speed/end_point",
-                 "/plots/speed/energy_bound", "/plots/latency", "/plots/misses"}
+                 "/plots/speed/energy_bound", "/plots/latency", "/plots/misses", "/plots/clearance"}
     assert expected <= paths, f"missing from the recording: {sorted(expected - paths)}"
 
 

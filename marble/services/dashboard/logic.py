@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from marble.core import arm as arm_model
+from marble.core import clearance
 from marble.messages import keys
 from marble.messages import types as T
 from marble.messages.boundary import Boundary
@@ -250,6 +251,11 @@ class DashboardLogic:
             self._frames += 1
             trail = np.array(self.trail) if self._frames % TRAIL_EVERY == 1 else None
             scene.arm_frames.append(ArmFrame(st.t_s, list(st.q), joints, trail, frames.capsules(segments)))
+            hand = clearance.state_clearance(st, self.invaders)  # as the supervisor's monitor judges them
+            links = clearance.state_links_clearance(st.t_s, lambda: self.kin.link_segment_pairs(st.q),
+                                                    self.link_radii_m.tolist(), self.invaders)
+            if hand is not None and links is not None:  # (both or neither: invaders of this clock)
+                batch.add("plots/clearance", st.t_s, (hand, links))
         if self.command is not None and self.field_due.due(st.t_s):
             scene.field_frames.append(self._field_frame())
 

@@ -54,6 +54,9 @@ SERIES: Series = {
     "plots/speed/end_point": (["|v| end-point (m/s)"], [GREY]),
     "plots/speed/energy_bound": (["energy bound of the command in force (m/s)"], [RED]),
     "plots/latency": (["p50 (us)", "p99 (us)", "max (us)"], [BLUE, AMBER, RED]),
+    # below 0: inside an invader (the end-point a point, each link a capsule; as the supervisor counts collisions)
+    "plots/clearance": (["end-point to the nearest invader (m)", "nearest link to the nearest invader (m)"],
+                        [BLUE, AMBER]),
 }
 AXIS_COLOURS = (RED, GREEN, BLUE, AMBER, (150, 80, 200), (40, 170, 190), (120, 120, 120))
 RRP_AXES = ("tau0 azimuth (N m)", "tau1 elevation (N m)", "tau2 slide (N)")
@@ -84,6 +87,8 @@ def blueprint() -> rrb.Blueprint:
                                   end=rrb.TimeRangeBoundary.cursor_relative())
     plots = [rrb.TimeSeriesView(origin="plots/effort", name="joint efforts", time_ranges=recent),
              rrb.TimeSeriesView(origin="plots/speed", name="end-point speed vs energy bound", time_ranges=recent),
+             rrb.TimeSeriesView(origin="plots/clearance", name="clearance to the invaders: end-point, links",
+                                time_ranges=recent),
              rrb.TimeSeriesView(origin="plots/latency", name="cycle latency", time_ranges=recent),
              rrb.TimeSeriesView(origin="plots/misses", name="deadline misses per axis", time_ranges=recent),
              rrb.TextLogView(origin="log", name="mode and errors")]
@@ -97,7 +102,7 @@ def blueprint() -> rrb.Blueprint:
                 rrb.Spatial2DView(origin="field", name="commanded potential, vertical plane (Fig. 3c)"),
                 row_shares=[3, 2],
             ),
-            rrb.Vertical(*plots, row_shares=[2, 2, 2, 2, 2]),
+            rrb.Vertical(*plots, row_shares=[2, 2, 2, 2, 2, 2]),
             column_shares=[3, 2],
         ),
         rrb.TimePanel(timeline=TIMELINE, play_state="following", state="collapsed"),
