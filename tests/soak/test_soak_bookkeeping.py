@@ -316,3 +316,9 @@ def test_probe_round_trips_before_the_loop_started_are_left_out():
     probe = data.probe_summary()
     assert probe["probe_round_trips"] == 100 and probe["probe_rtt_p99_us"] == pytest.approx(55.0)
     assert probe["probe_p99_by_minute_us"]["first"] == 50.0, "the first minute is the loop's first minute"
+
+
+def test_the_soak_summary_tells_the_link_collisions_marble_up_counted():
+    r = {**summarised({}), "link_collisions": 2, "min_link_clearance_m": -0.005}
+    assert "2 link collisions (min clearance -5 mm)" in soak.summary_text(r)
+    assert "link collisions" not in soak.summary_text(summarised({})), "not said when marble up's report has none"

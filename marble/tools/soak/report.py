@@ -140,6 +140,9 @@ def build_report(data: SoakData, up: dict[str, Any] | None, up_exit_code: int, c
         "min_clearance_m": min(clearances) if clearances else None,
         "collisions": max(int(up_r.get("collisions", 0)), ob.collisions),  # the arm into an invader: judged
         "collisions_by_invader": max(int(up_r.get("collisions_by_invader", 0)), ob.collisions_by_invader),
+        # any link inside an invader, whoever moved (marble up's monitor: it has the arm's model; not judged)
+        "link_collisions": up_r.get("link_collisions"),
+        "min_link_clearance_m": up_r.get("min_link_clearance_m"),
         "targets_reached": fig("targets_reached"),
         "safe_stops": fig("safe_stops"),
         "restarts": int(up_r.get("restarts", 0)),
@@ -163,6 +166,14 @@ def build_report(data: SoakData, up: dict[str, Any] | None, up_exit_code: int, c
     }
 
 
+def _links(r: dict[str, Any]) -> str:
+    """``; N link collisions (min clearance M mm)``, when marble up's report said (whoever moved: not judged)."""
+    n, c = r.get("link_collisions"), r.get("min_link_clearance_m")
+    if n is None:
+        return ""
+    return f"; {n} link collisions (min clearance {'n/a' if c is None else f'{1000 * c:.0f} mm'})"
+
+
 def summary_text(r: dict[str, Any]) -> str:
     lat, clr = r["cycle_latency_us"], r["min_clearance_m"]
     worst = max(r["services"].items(), key=lambda kv: kv[1]["rss_growth_mb_per_h"] or -math.inf, default=None)
@@ -179,7 +190,7 @@ def summary_text(r: dict[str, Any]) -> str:
         f"  safety           {r['collisions']} collisions"
         f"{f' (and {n} by an invader running into the arm)' if (n := r.get('collisions_by_invader')) else ''}"
         ", min clearance "
-        f"{'n/a' if clr is None else f'{1000 * clr:.0f} mm'}, {r['targets_reached']} targets reached, "
+        f"{'n/a' if clr is None else f'{1000 * clr:.0f} mm'}{_links(r)}, {r['targets_reached']} targets reached, "
         f"{r['safe_stops']} safe stops",
         f"  messages         {r['commands_acknowledged']} of {r['commands_sent']} commands acknowledged, "
         f"{r['rejected_messages']} rejected",
