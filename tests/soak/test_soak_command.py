@@ -9,6 +9,8 @@ from pathlib import Path
 import pytest
 from testkit import machine_rate
 
+from marble.tools.soak.verdict import Thresholds
+
 ROOT = Path(__file__).resolve().parents[2]
 MARBLE = [sys.executable, "-m", "marble", "soak"]
 # Thresholds that any run that completes meets (the short runs check the machinery, not this machine's figures)
@@ -86,9 +88,13 @@ def test_verdict_under_default_thresholds_follows_the_reported_figures(short_run
     tmp, _, r, _ = short_run
     proc = subprocess.run([*MARBLE, "--judge", str(tmp / "soak.json")], cwd=ROOT, capture_output=True, text=True,
                           timeout=60)
+    th = Thresholds()  # the defaults (RSS growth is not judged over a 20 s fit)
     increase = max(s["rss_end_mb"] - s["rss_start_mb"] for s in r["services"].values())
-    expect_fail = (r["miss_rate"] > 0.001 or r["collisions"] > 0 or r["targets_reached"] < 1  # defaults
-                   or r["rejected_messages"] > 0 or r["ack_ratio"] < 0.95 or increase > 25.0)  # growth: 20 s fit
+    overruns = r["plant_stalls"]["plant_overruns"] / r["cycles"]
+    expect_fail = (r["miss_rate"] > th.max_miss_rate or overruns > th.max_overrun_rate
+                   or r["collisions"] > th.max_collisions or r["targets_reached"] < th.min_targets
+                   or r["rejected_messages"] > th.max_rejected or r["ack_ratio"] < th.min_ack_ratio
+                   or increase > th.max_rss_increase_mb)
     assert proc.returncode == (1 if expect_fail else 0), proc.stdout
 
 
