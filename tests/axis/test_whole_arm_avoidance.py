@@ -1,6 +1,7 @@
-"""Whole-arm avoidance: an invader that comes at the Panda's elbow meets the hill on the elbow's links and is kept
-out, while the hand holds its target; with the hills on the end-point only (the paper's rule) the same
-invader runs into the elbow. Closed loop in lockstep without a bus: the plant and the seven per-axis steps."""
+"""Whole-arm avoidance: an invader that comes at the Panda's elbow (its hand holding its target), or down onto the
+paper's arm's boom, meets the hill on the links and is kept out; with the hills on the end-point only (the paper's
+rule) the same invader runs into the arm. Closed loop in lockstep without a bus: the plant and the per-axis
+steps."""
 
 from __future__ import annotations
 
@@ -48,3 +49,40 @@ def elbow_run(whole_arm: bool, seconds: float = 3.0) -> float:
 def test_with_hills_on_the_end_point_only_the_same_invader_runs_into_the_elbow_and_with_them_it_does_not():
     assert elbow_run(whole_arm=False, seconds=3.0) < 0.0, "the hand's hill alone does not protect the elbow"
     assert elbow_run(whole_arm=True, seconds=3.0) > 0.0, "the links' hills do"
+
+
+STOP_S = 2.2  # the invader comes down from 0.3 m over the boom to 0.08 m, at 0.1 m/s
+
+
+def boom_run(whole_arm: bool, seconds: float = 4.0) -> float:
+    """The paper's arm holding its hand still while an invader comes down at 0.1 m/s and stops 8 cm over the
+    middle of its boom (there the boom's capsule would be 1 cm inside it): the smallest clearance between the
+    column or the boom and the invader."""
+    kin = arm_model("rrp")
+    q0 = np.array([0.0, 0.2, 0.7])
+    plant = ArmPlant(period_s=1e-3, q0=q0)
+    points = kin.points(q0)  # base, shoulder, hand
+    hand, middle = points[-1], 0.5 * (points[1] + points[2])
+    start, velocity = middle + np.array([0.0, 0.0, 0.3]), np.array([0.0, 0.0, -0.1])  # from above the boom
+    params = [AxisParams(axis=i) for i in range(3)]
+    for p in params:
+        object.__setattr__(p, "whole_arm", whole_arm)
+    worst = np.inf
+    for k in range(int(seconds * 1000)):
+        centre = start + velocity * min(k * 1e-3, STOP_S)
+        cmd = T.ImpedanceCommand(seq=k, stamp_s=0.0, ttl_s=1.0, x0=tuple(float(v) for v in hand),
+                                 stiffness=((600.0, 0, 0), (0, 600.0, 0), (0, 0, 600.0)),
+                                 damping=((60.0, 0, 0), (0, 60.0, 0), (0, 0, 60.0)),
+                                 fields=[T.Hill(centre=tuple(float(v) for v in centre), height=30.0,
+                                                range=INVADER_RADIUS + MARGIN)])
+        q, qd = tuple(plant.q.tolist()), tuple(plant.qd.tolist())
+        taus = [step(compile_command(cmd, 0.0, p), q, qd, 0.0, p).tau for p in params]
+        plant.step(taus)
+        worst = min(worst, segments_clearance(kin.link_segments(q), kin.link_radii(), centre[None, :],
+                                              np.array([INVADER_RADIUS])))
+    return worst
+
+
+def test_the_paper_arms_boom_gives_way_to_an_invader_that_comes_down_onto_it():
+    assert boom_run(whole_arm=False) < 0.0, "the hand's hill alone does not protect the boom (1 cm inside)"
+    assert boom_run(whole_arm=True) > 0.02, "the boom's hill does: it dips away, > 2 cm clear"
