@@ -5,6 +5,8 @@ steps."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from marble import robot
@@ -17,33 +19,39 @@ from marble.services.plant.model import ArmPlant, default_q0
 INVADER_RADIUS, MARGIN = 0.05, 0.14  # the policy's hill: the invader's radius plus its margin
 
 
-def elbow_run(whole_arm: bool, seconds: float = 3.0) -> float:
-    """The smallest clearance between any link and an invader that sweeps through the elbow's place, at 0.1 m/s."""
-    kin = arm_model("panda")
-    r = robot.load("panda")
-    q0 = np.array(default_q0(r.description))
-    plant = ArmPlant(period_s=1e-3, q0=q0, description=robot.describe("panda"))
-    elbow = r.joint_origins(q0)[4]  # joint 4's origin
-    hand = r.fk(q0)
-    start, velocity = elbow + np.array([0.0, 0.35, 0.0]), np.array([0.0, -0.1, 0.0])  # at the elbow from the side
-    params = [AxisParams(axis=i, model="panda") for i in range(7)]
+def held_still(model: str, plant: ArmPlant, invader_at: Callable[[float], np.ndarray], whole_arm: bool,
+               seconds: float, **command: object) -> float:
+    """Closed loop: the arm's hand held where it starts (a stiff spring) under the hill of an invader at
+    ``invader_at(t)``; the smallest clearance between any link and the invader."""
+    kin = arm_model(model)
+    hand = kin.fk(plant.q)
+    params = [AxisParams(axis=i, model=model) for i in range(kin.n)]
     for p in params:  # the model's switch (on for every model), off to show what the links' hills do
         object.__setattr__(p, "whole_arm", whole_arm)
     worst = np.inf
     for k in range(int(seconds * 1000)):
-        centre = start + velocity * k * 1e-3
+        centre = invader_at(k * 1e-3)
         cmd = T.ImpedanceCommand(seq=k, stamp_s=0.0, ttl_s=1.0, x0=tuple(float(v) for v in hand),
                                  stiffness=((600.0, 0, 0), (0, 600.0, 0), (0, 0, 600.0)),
                                  damping=((60.0, 0, 0), (0, 60.0, 0), (0, 0, 60.0)),
-                                 posture_damping=2.0,
                                  fields=[T.Hill(centre=tuple(float(v) for v in centre), height=30.0,
-                                                range=INVADER_RADIUS + MARGIN)])
+                                                range=INVADER_RADIUS + MARGIN)], **command)
         q, qd = tuple(plant.q.tolist()), tuple(plant.qd.tolist())
         taus = [step(compile_command(cmd, 0.0, p), q, qd, 0.0, p).tau for p in params]
         plant.step(taus)
         worst = min(worst, segments_clearance(kin.link_segments(q), kin.link_radii(), centre[None, :],
                                               np.array([INVADER_RADIUS])))
     return worst
+
+
+def elbow_run(whole_arm: bool, seconds: float = 3.0) -> float:
+    """The smallest clearance between any link and an invader that sweeps through the elbow's place, at 0.1 m/s."""
+    r = robot.load("panda")
+    q0 = np.array(default_q0(r.description))
+    plant = ArmPlant(period_s=1e-3, q0=q0, description=robot.describe("panda"))
+    elbow = r.joint_origins(q0)[4]  # joint 4's origin
+    start, velocity = elbow + np.array([0.0, 0.35, 0.0]), np.array([0.0, -0.1, 0.0])  # at the elbow from the side
+    return held_still("panda", plant, lambda t: start + velocity * t, whole_arm, seconds, posture_damping=2.0)
 
 
 def test_with_hills_on_the_end_point_only_the_same_invader_runs_into_the_elbow_and_with_them_it_does_not():
@@ -58,29 +66,12 @@ def boom_run(whole_arm: bool, seconds: float = 4.0) -> float:
     """The paper's arm holding its hand still while an invader comes down at 0.1 m/s and stops 8 cm over the
     middle of its boom (there the boom's capsule would be 1 cm inside it): the smallest clearance between the
     column or the boom and the invader."""
-    kin = arm_model("rrp")
     q0 = np.array([0.0, 0.2, 0.7])
-    plant = ArmPlant(period_s=1e-3, q0=q0)
-    points = kin.points(q0)  # base, shoulder, hand
-    hand, middle = points[-1], 0.5 * (points[1] + points[2])
+    points = arm_model("rrp").points(q0)  # base, shoulder, hand
+    middle = 0.5 * (points[1] + points[2])
     start, velocity = middle + np.array([0.0, 0.0, 0.3]), np.array([0.0, 0.0, -0.1])  # from above the boom
-    params = [AxisParams(axis=i) for i in range(3)]
-    for p in params:
-        object.__setattr__(p, "whole_arm", whole_arm)
-    worst = np.inf
-    for k in range(int(seconds * 1000)):
-        centre = start + velocity * min(k * 1e-3, STOP_S)
-        cmd = T.ImpedanceCommand(seq=k, stamp_s=0.0, ttl_s=1.0, x0=tuple(float(v) for v in hand),
-                                 stiffness=((600.0, 0, 0), (0, 600.0, 0), (0, 0, 600.0)),
-                                 damping=((60.0, 0, 0), (0, 60.0, 0), (0, 0, 60.0)),
-                                 fields=[T.Hill(centre=tuple(float(v) for v in centre), height=30.0,
-                                                range=INVADER_RADIUS + MARGIN)])
-        q, qd = tuple(plant.q.tolist()), tuple(plant.qd.tolist())
-        taus = [step(compile_command(cmd, 0.0, p), q, qd, 0.0, p).tau for p in params]
-        plant.step(taus)
-        worst = min(worst, segments_clearance(kin.link_segments(q), kin.link_radii(), centre[None, :],
-                                              np.array([INVADER_RADIUS])))
-    return worst
+    return held_still("rrp", ArmPlant(period_s=1e-3, q0=q0), lambda t: start + velocity * min(t, STOP_S),
+                      whole_arm, seconds)
 
 
 def test_the_paper_arms_boom_gives_way_to_an_invader_that_comes_down_onto_it():
