@@ -255,15 +255,16 @@ class RRPArm:
             # the boom: S = (0, 0, hgt) to X = S + r e
             t = ((cx * ex + cy * ey + (cz - hgt) * ez) / r) if r > 0.0 else 0.0
             t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
-            for k, s_r2 in ((t, rr), (1.0, -r2)):  # the boom's nearest point, then the end-point's hill off
+            # the boom's nearest point (the range enlarged by the link's radius), then the end-point's own hill off
+            for k, range2, sign in ((t, rr, 1.0), (1.0, r2, -1.0)):
                 a = k * r  # P - S = a e
                 px, py, pz = a * ex, a * ey, hgt + a * ez
                 dx, dy, dz = px - cx, py - cy, pz - cz
-                u = 1.0 - (dx * dx + dy * dy + dz * dz) / abs(s_r2)
+                u = 1.0 - (dx * dx + dy * dy + dz * dz) / range2
                 if u <= 0.0:
                     continue
-                phi += h * u * u * u if s_r2 > 0.0 else -h * u * u * u
-                s = 6.0 * h * u * u / s_r2
+                phi += sign * h * u * u * u
+                s = sign * 6.0 * h * u * u / range2
                 fx, fy, fz = s * dx, s * dy, s * dz
                 if axis == 0:  # z x P
                     tau += fy * px - fx * py

@@ -85,7 +85,8 @@ def test_the_paper_arms_closed_form_axis_efforts_equal_its_chain_form():
     reached = 0
     for _ in range(200):
         q = RNG.uniform(arm.q_min, arm.q_max)
-        hills = hills_near(arm.points(q), 2)
+        base, shoulder, hand = arm.points(q)
+        hills = hills_near(np.array([base, shoulder, 0.5 * (shoulder + hand), hand]), 2)
         tau, phi = arm.link_hill_efforts(q, hills)  # every axis: the chain's form
         for i in range(3):
             own, phi_i = arm.link_hill_efforts(q, hills, i)

@@ -125,6 +125,7 @@ class DashboardLogic:
         self._effort_seen = False  # efforts subscribed at the full rate (--efforts) replace those from states
         self.m_min = self.kin.min_end_point_mass()
         self.link_radii_m = np.asarray(self.kin.link_radii(), dtype=float)  # the capsules' radii, as the axes use
+        self._link_radii = self.link_radii_m.tolist()  # ... as plain floats (core.clearance.links_clearance)
         self._dec = {n: Decoder(t) for n, t in (("state", T.PlantState), ("effort", T.AxisEffort),
                                                  ("command", T.ImpedanceCommand), ("invaders", T.Invaders),
                                                  ("deadline", T.DeadlineReport), ("health", T.Health),
@@ -252,8 +253,7 @@ class DashboardLogic:
             trail = np.array(self.trail) if self._frames % TRAIL_EVERY == 1 else None
             scene.arm_frames.append(ArmFrame(st.t_s, list(st.q), joints, trail, frames.capsules(segments)))
             hand = clearance.state_clearance(st, self.invaders)  # as the supervisor's monitor judges them
-            links = clearance.state_links_clearance(st.t_s, lambda: self.kin.link_segment_pairs(st.q),
-                                                    self.link_radii_m.tolist(), self.invaders)
+            links = clearance.state_links_clearance(st.t_s, segments.tolist, self._link_radii, self.invaders)
             if hand is not None and links is not None:  # (both or neither: invaders of this clock)
                 batch.add("plots/clearance", st.t_s, (hand, links))
         if self.command is not None and self.field_due.due(st.t_s):

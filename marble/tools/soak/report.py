@@ -166,12 +166,14 @@ def build_report(data: SoakData, up: dict[str, Any] | None, up_exit_code: int, c
     }
 
 
+def _mm(metres: float | None) -> str:
+    return "n/a" if metres is None else f"{1000 * metres:.0f} mm"
+
+
 def _links(r: dict[str, Any]) -> str:
     """``; N link collisions (min clearance M mm)``, when marble up's report said (whoever moved: not judged)."""
-    n, c = r.get("link_collisions"), r.get("min_link_clearance_m")
-    if n is None:
-        return ""
-    return f"; {n} link collisions (min clearance {'n/a' if c is None else f'{1000 * c:.0f} mm'})"
+    n = r.get("link_collisions")
+    return "" if n is None else f"; {n} link collisions (min clearance {_mm(r.get('min_link_clearance_m'))})"
 
 
 def summary_text(r: dict[str, Any]) -> str:
@@ -190,7 +192,7 @@ def summary_text(r: dict[str, Any]) -> str:
         f"  safety           {r['collisions']} collisions"
         f"{f' (and {n} by an invader running into the arm)' if (n := r.get('collisions_by_invader')) else ''}"
         ", min clearance "
-        f"{'n/a' if clr is None else f'{1000 * clr:.0f} mm'}{_links(r)}, {r['targets_reached']} targets reached, "
+        f"{_mm(clr)}{_links(r)}, {r['targets_reached']} targets reached, "
         f"{r['safe_stops']} safe stops",
         f"  messages         {r['commands_acknowledged']} of {r['commands_sent']} commands acknowledged, "
         f"{r['rejected_messages']} rejected",
