@@ -3,11 +3,13 @@ and answers a state exactly as a process of its own would; only the bus is share
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
 
+import msgspec
 import numpy as np
-from testkit import arm_state
+from testkit import arm_state, eventually
 
 from marble.messages import keys
 from marble.messages import types as T
@@ -15,7 +17,7 @@ from marble.messages.codec import Decoder, encode
 from marble.runtime.bus import Sample
 from marble.runtime.memory import MemoryNetwork
 from marble.runtime.service import CommonConfig, ServiceShell
-from marble.services.axis import AxisConfig, AxisGroup, AxisWorker
+from marble.services.axis import ALIGN_WAIT_S, AxisConfig, AxisGroup, AxisWorker
 from marble.services.supervisor.policy import PolicyParams, reach_command
 
 ROBOT = keys.DEFAULT_ROBOT
@@ -127,17 +129,26 @@ def test_a_process_of_several_axes_sends_its_efforts_batched_and_a_single_axis_e
     single.close()
 
 
-def test_a_process_of_several_axes_takes_each_state_once_and_reports_a_state_it_cannot_use_once():
-    """One state subscription for the group (G would cost G deliveries and decodes of every state); a state of
-    another arm's number of axes is reported once, on the first axis's error key, and no axis answers it."""
+def _group_of_three() -> tuple[MemoryNetwork, AxisGroup, Plant, list[T.ErrorReport]]:
+    """A process of axes 0-2, a plant, and the error reports it hears."""
     net = MemoryNetwork()
     group = AxisGroup(AxisConfig(axis=0, group=3), net.bus())
     plant = Plant(net)
     errors: list[T.ErrorReport] = []
     reports = Decoder(T.ErrorReport)
     plant.bus.subscribe(keys.error(ROBOT), lambda s: errors.append(reports.decode(s.payload)))
-    state_subs = [s for s in net._subs if s.pattern == tuple(keys.state(ROBOT).split("/"))]
-    assert len(state_subs) == 1, f"one subscription to the states for 3 axes, not {len(state_subs)}"
+    return net, group, plant, errors
+
+
+def _count_subs(net: MemoryNetwork, key: str) -> int:
+    return sum(1 for s in net._subs if s.pattern == tuple(key.split("/")))
+
+
+def test_a_process_of_several_axes_takes_each_state_once_and_reports_a_state_it_cannot_use_once():
+    """One state subscription for the group (G would cost G deliveries and decodes of every state); a state of
+    another arm's number of axes is reported once, on the first axis's error key, and no axis answers it."""
+    net, group, plant, errors = _group_of_three()
+    assert _count_subs(net, keys.state(ROBOT)) == 1, "one subscription to the states for 3 axes"
     plant.drive()
     assert len(plant.efforts) == 3, "and every axis answers from it"
     plant.efforts.clear()
@@ -147,4 +158,70 @@ def test_a_process_of_several_axes_takes_each_state_once_and_reports_a_state_it_
     assert plant.efforts == {}, "no axis answers a state of 7 axes for an arm of 3"
     assert [(e.service, e.seq) for e in errors] == [("axis0", 43)], f"reported once, by axis0: {errors}"
     assert "start it for the same model" in errors[0].reason
+    group.close()
+
+
+def test_a_process_of_several_axes_takes_each_command_once_every_axis_judges_it_and_a_bad_one_is_reported_once():
+    """One command subscription for the group (G woke G threads per command, each with its own decode and
+    validation); every axis still takes the command up and acknowledges it on its own key. A command the envelope
+    refuses is reported once, on the first axis's error key, and the command in force stays on every axis."""
+    net, group, plant, errors = _group_of_three()
+    assert _count_subs(net, keys.impedance(ROBOT)) == 1, "one subscription to the commands for 3 axes"
+    plant.drive()  # command 7, then a state
+    assert [w.active.seq for w in group.workers if w.active is not None] == [7, 7, 7], "every axis took it up"
+    assert {plant.health[keys.health(ROBOT, f"axis{i}")].cmd_seq for i in range(3)} == {7}, "each acknowledged it"
+    inv = [T.Invader(id=1, position=(0.45, 0.1, 0.7), radius=0.05)]
+    good, _ = reach_command(8, time.time(), (0.6, 0.0, 0.7), inv, np.array(Q), np.array(QD), PolicyParams())
+    bad = msgspec.structs.replace(good, stiffness=((-100.0, 0.0, 0.0), (0.0, 100.0, 0.0), (0.0, 0.0, 100.0)))
+    plant.bus.publisher(keys.impedance(ROBOT)).put(encode(bad))
+    assert [w.active.seq for w in group.workers if w.active is not None] == [7, 7, 7], "the command in force stays"
+    assert [(e.service, e.seq) for e in errors] == [("axis0", 8)], f"reported once, by axis0: {errors}"
+    assert "stiffness K" in errors[0].reason
+    plant.bus.publisher(keys.state(ROBOT)).put(encode(arm_state(43, Q, QD)))
+    assert {plant.efforts[keys.effort(ROBOT, i)].cmd_seq for i in range(3)} == {7}, "and every axis applies it"
+    group.close()
+
+
+def test_while_states_flow_a_process_of_several_axes_takes_a_command_up_after_its_last_effort_of_a_state():
+    """The group's command waits for the slack after the efforts of all its axes (not after the first axis's, when
+    the others still have theirs to compute), as a single axis waits for its own."""
+    net = MemoryNetwork()
+    group = AxisGroup(AxisConfig(axis=0, group=3), net.bus())
+    plant = Plant(net)
+    taken: list[tuple[float, int]] = []  # (when, efforts sent by then)
+    answer = group.workers[2].answer
+
+    def last_answer(state: T.PlantState, t0: float) -> None:
+        time.sleep(ALIGN_WAIT_S / 4)  # the last axis of the group is slow: a command must not come in before it
+        answer(state, t0)
+
+    group.workers[2].answer = last_answer  # type: ignore[method-assign]
+    inv = [T.Invader(id=1, position=(0.45, 0.1, 0.7), radius=0.05)]
+    cmd, _ = reach_command(9, time.time(), (0.6, 0.0, 0.7), inv, np.array(Q), np.array(QD), PolicyParams())
+    sample = Sample(keys.impedance(ROBOT), encode(cmd), "application/msgpack", None)
+    states: queue.Queue[int | None] = queue.Queue()
+
+    def state_thread() -> None:  # one long-lived thread, like zenoh's network thread
+        while (seq := states.get()) is not None:
+            group.on_state(Sample(keys.state(ROBOT), encode(arm_state(seq, Q, QD)), "application/msgpack", None))
+
+    t = threading.Thread(target=state_thread, daemon=True)
+    t.start()
+    states.put(1)
+    assert eventually(lambda: len(plant.efforts) == 3, 1.0), "states are flowing"
+    plant.efforts.clear()
+
+    def command() -> None:
+        group.on_command(sample)
+        taken.append((time.monotonic(), len(plant.efforts)))
+
+    c = threading.Thread(target=command)
+    c.start()
+    time.sleep(ALIGN_WAIT_S / 8)
+    states.put(2)
+    c.join(1.0)
+    states.put(None)
+    t.join(1.0)
+    assert taken and taken[0][1] == 3, f"taken up once all 3 efforts for state 2 went out, not before: {taken}"
+    assert [w.active.seq for w in group.workers if w.active is not None] == [9, 9, 9]
     group.close()

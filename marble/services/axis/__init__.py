@@ -19,7 +19,8 @@ the slack before the next state (it then applies from the state after that: at m
 Topology: one process per axis by default. :class:`AxisGroup` (``--axes G``; ``marble up --axes-per-worker G``)
 serves G consecutive axes in one process for a machine with fewer cores than axes: each axis keeps its own
 :class:`AxisWorker` (its own kinematics, step and effort key) and its own shell (name, liveliness token, health,
-error boundary); the zenoh session and the state subscription (one delivery and decode per state) are shared.
+error boundary); the zenoh session, the state subscription (one delivery and decode per state) and the command
+subscription (one delivery, decode and validation per command, then every axis judges and takes it up) are shared.
 
 Fault injection for tests (:class:`AxisFault`, off by default): drop or delay a fraction of the efforts for a
 while, to exercise the plant's deadline monitoring and the supervisor's safe stop.
@@ -165,14 +166,43 @@ class _FaultInjector:
                 return
 
 
+class _Slack:
+    """When a command is taken up while states flow: right after the efforts for a state went out (the module's
+    docstring says why). The state's thread calls :meth:`answered`; the command's thread calls :meth:`wait`."""
+
+    def __init__(self) -> None:
+        self._event = threading.Event()
+        self._waiting = False
+        self._last_state_s = -1e9  # monotonic time of the last state answered
+        self._state_thread = -1
+
+    def wait(self) -> None:
+        """Wait (at most ALIGN_WAIT_S) for the next effort to go out, if states are flowing. On zenoh a command comes
+        on a thread of its own; a bus that delivers both on one thread (the in-memory one, driven synchronously)
+        has no slack to wait for."""
+        if (time.monotonic() - self._last_state_s < ALIGN_FLOWING_S
+                and threading.get_ident() != self._state_thread):
+            self._event.clear()
+            self._waiting = True
+            self._event.wait(ALIGN_WAIT_S)
+            self._waiting = False
+
+    def answered(self, now_s: float) -> None:
+        self._last_state_s = now_s
+        self._state_thread = threading.get_ident()
+        if self._waiting:
+            self._event.set()
+
+
 class AxisWorker:
     """The shell around :func:`marble.services.axis.step.step`: holds the active command, answers states."""
 
     def __init__(self, config: AxisConfig, shell: ServiceShell, *, express: bool = True,
-                 subscribe_states: bool = True) -> None:
+                 subscribe: bool = True) -> None:
         """``express``: send each effort at once as a real-time message (one axis a process); else in the bus's
-        ordinary batches (several axes in one process: :class:`AxisGroup` says why). ``subscribe_states=False``:
-        the states come through :meth:`answer` from the caller's own subscription (an :class:`AxisGroup`'s one)."""
+        ordinary batches (several axes in one process: :class:`AxisGroup` says why). ``subscribe=False``: the
+        states and commands come through :meth:`answer` and :meth:`accept` from the caller's own subscriptions (an
+        :class:`AxisGroup`'s), and the caller keeps the slack a command waits for."""
         self.params = AxisParams(axis=config.axis, arm=config.arm, model=config.model)
         self.kin = self.params.kin
         self.config = config
@@ -198,9 +228,7 @@ class AxisWorker:
         self._unchecked: T.ImpedanceCommand | None = None  # accepted before any state: checked at the first one
         self._undamped: T.ImpedanceCommand | None = None  # accepted before the period was known: checked once it is
         self._last_state_s = -1e9  # monotonic time of the last state answered
-        self._slack = threading.Event()  # set right after an effort went out, while a command waits for it
-        self._command_waiting = False
-        self._state_thread = -1
+        self._slack = _Slack() if subscribe else None  # (a group keeps its own, after its last axis's effort)
         self._fault = _FaultInjector(config.fault) if config.fault.enabled else None
         self._commands = Decoder(
             T.ImpedanceCommand, lambda c: check_impedance(c, config.envelope, time.time(), self.kin)
@@ -208,29 +236,36 @@ class AxisWorker:
         self._states = HotDecoder(shell.boundary, T.PlantState)
         self._pub = shell.bus.publisher(keys.effort(shell.robot, config.axis), realtime=express)
         self._cmd_key = keys.impedance(shell.robot)
-        self._subs = [shell.bus.subscribe(self._cmd_key, self.on_command)]
-        if subscribe_states:
+        self._subs: list[Subscription] = []
+        if subscribe:
+            self._subs.append(shell.bus.subscribe(self._cmd_key, self.on_command))
             self._subs.append(shell.bus.subscribe(keys.state(shell.robot), self.on_state, realtime=True))
 
     def on_command(self, sample: Sample) -> None:
-        """On zenoh, a thread of its own (not the one that answers states); a bus that delivers both on one thread
-        (the in-memory one, driven synchronously) has no slack to wait for."""
-        if (time.monotonic() - self._last_state_s < ALIGN_FLOWING_S
-                and threading.get_ident() != self._state_thread):  # wait for the slack after the next effort
-            self._slack.clear()
-            self._command_waiting = True
-            self._slack.wait(ALIGN_WAIT_S)
-            self._command_waiting = False
+        """On zenoh, a thread of its own (not the one that answers states): waits for the slack after the next
+        effort (:class:`_Slack`), then takes the command up."""
+        if self._slack is not None:
+            self._slack.wait()
         self.take_command(sample)
 
     def take_command(self, sample: Sample) -> None:
-        cmd = self.shell.boundary.decode(self._commands, sample.key, sample.payload, sample.encoding)
-        if cmd is None:
-            return
+        cmd = self.decode_command(sample)
+        if cmd is not None:
+            self.accept(cmd, sample.key)
+
+    def decode_command(self, sample: Sample) -> T.ImpedanceCommand | None:
+        """The command in ``sample``, decoded and validated for this arm, or ``None`` (counted and reported on this
+        axis's error key)."""
+        return self.shell.boundary.decode(self._commands, sample.key, sample.payload, sample.encoding)
+
+    def accept(self, cmd: T.ImpedanceCommand, key: str) -> None:
+        """Judge a decoded and validated command (:meth:`decode_command`) for this axis: its age, its energy bound
+        from the last state and its damping at this period; take it up (fading in) and acknowledge it, or refuse it
+        (reported, the command in force stays)."""
         age = time.time() - cmd.stamp_s
         if age > cmd.ttl_s + STALE_AFTER_TTL_S:
             self.stale += 1
-            self.shell.boundary.reject(sample.key, f"command {cmd.seq} came {age:.2f} s after its stamp, past its time "
+            self.shell.boundary.reject(key, f"command {cmd.seq} came {age:.2f} s after its stamp, past its time "
                                        f"to live ({cmd.ttl_s:g} s; a link that held it, or clocks more than "
                                        f"{STALE_AFTER_TTL_S:g} s apart): dropped, the command in force stays", cmd.seq)
             return
@@ -366,9 +401,8 @@ class AxisWorker:
             self._pub.put(payload)
         self.answered += 1
         self._last_state_s = now
-        self._state_thread = threading.get_ident()
-        if self._command_waiting:
-            self._slack.set()
+        if self._slack is not None:
+            self._slack.answered(now)
 
     def status(self) -> tuple[T.Status, str, dict[str, float]]:
         lim = self.limiter
@@ -408,7 +442,11 @@ class AxisGroup:
     One state subscription for the G axes: each state is delivered and decoded once, then every axis computes its
     own effort from its own kinematics (:meth:`AxisWorker.answer`) and sends it on its own key, in turn. A state
     the group cannot use is reported once, on the first axis's error key. (G subscriptions cost G deliveries of
-    every state through zenoh and G decodes.)
+    every state through zenoh and G decodes.) One command subscription likewise: a command is delivered, decoded
+    and validated once (reported once, on the first axis's error key, if it is bad), then every axis judges it
+    from its own last state and takes it up or refuses it (:meth:`AxisWorker.accept`), each with its own
+    acknowledgement, in the slack after the group's last effort. (G subscriptions woke G threads per command, each
+    waiting for the same slack and then holding the GIL in turn through it, with G decodes and validations.)
 
     With several axes the efforts go out in the bus's ordinary batches, not as express real-time messages: the
     axes answer a state one after another on zenoh's network thread, which sends nothing until they are done. With
@@ -423,7 +461,8 @@ class AxisGroup:
             raise ValueError(f"an axis process serves at least one axis, not {config.group}")
         self.shells: list[ServiceShell] = []
         self.workers: list[AxisWorker] = []
-        self._states: Subscription | None = None  # the group's one state subscription (G > 1)
+        self._subs: list[Subscription] = []  # the group's one state and one command subscription (G > 1)
+        self._slack = _Slack()
         try:
             for axis in range(config.axis, config.axis + config.group):
                 shell = ServiceShell(config.common, f"axis{axis}", bus)
@@ -432,12 +471,13 @@ class AxisGroup:
                 bus = shell.bus
                 self.shells.append(shell)
                 worker = AxisWorker(dataclasses.replace(config, axis=axis, group=1), shell,
-                                    express=config.group == 1, subscribe_states=config.group == 1)
+                                    express=config.group == 1, subscribe=config.group == 1)
                 shell.model, shell.axes = worker.kin.name, worker.kin.n
                 self.workers.append(worker)
             if config.group > 1:
                 first = self.shells[0]
-                self._states = first.bus.subscribe(keys.state(first.robot), self.on_state, realtime=True)
+                self._subs.append(first.bus.subscribe(keys.impedance(first.robot), self.on_command))
+                self._subs.append(first.bus.subscribe(keys.state(first.robot), self.on_state, realtime=True))
         except BaseException:
             self.close()
             raise
@@ -452,6 +492,16 @@ class AxisGroup:
         for worker in self.workers:
             worker.answer(state, t0)
             t0 = time.perf_counter()
+        self._slack.answered(time.monotonic())
+
+    def on_command(self, sample: Sample) -> None:
+        """Decode and validate once, in the slack after the group's efforts; every axis judges and takes it up."""
+        self._slack.wait()
+        cmd = self.workers[0].decode_command(sample)
+        if cmd is None:
+            return
+        for worker in self.workers:
+            worker.accept(cmd, sample.key)
 
     def announce(self) -> None:
         """Every axis's token and ready line (``axis<i> ready ...``): ready once all G have said so."""
@@ -470,8 +520,8 @@ class AxisGroup:
                 shell.publish_health("stopping", "stopped by signal")
 
     def close(self) -> None:
-        if self._states is not None:
-            self._states.close()
+        for sub in self._subs:
+            sub.close()
         for worker in self.workers:
             worker.close()
         for shell in reversed(self.shells):  # the first shell's bus (if it opened it) goes last
