@@ -3,6 +3,7 @@
 Which fallback an axis gets is decided by the pure cycle (tests/plant/test_plant_cycle.py); the monitor counts it.
 """
 
+from marble.services.plant.cycle import all_effort
 from marble.services.plant.deadline import DeadlineMonitor
 
 ON_TIME = ("effort", "effort", "effort")
@@ -26,6 +27,19 @@ def test_misses_and_brakes_are_counted_per_axis_and_a_period_with_any_miss_is_a_
     assert m.brake == [0, 2, 1], "only the braked periods count as brakes"
     assert m.cycles_missed == 3 and m.cycles == 5, "a period with any miss is one missed cycle"
     assert abs(m.miss_rate - 0.6) < 1e-12, "3 missed cycles in 5"
+
+
+def test_a_period_the_cycle_closed_with_every_effort_counts_as_any_period_with_every_effort():
+    """The pure cycle hands the monitor one shared tuple when every axis answered; the monitor's shortcut for it
+    counts exactly what its general path counts for an equal tuple."""
+    shared, general = DeadlineMonitor(n_axes=7, window=10), DeadlineMonitor(n_axes=7, window=10)
+    for i in range(25):
+        latency = 100.0 + 7.0 * i
+        missing = i in (1, 2, 3)
+        shared.count_cycle(("effort", "reuse") + ("effort",) * 5 if missing else all_effort(7), latency)
+        general.count_cycle(tuple(["effort", "reuse" if missing else "effort"] + ["effort"] * 5), latency)
+    assert shared.report(1.0, 1.0, 1000.0, "realtime") == general.report(1.0, 1.0, 1000.0, "realtime")
+    assert shared.on_time == [25, 22, 25, 25, 25, 25, 25] and shared.cycles_missed == 3
 
 
 def test_report_counts_late_separately_and_gives_latency_percentiles():

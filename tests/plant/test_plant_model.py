@@ -84,6 +84,12 @@ def test_end_point_force_acts_like_jacobian_transpose_efforts() -> None:
         f"end-point force {force} N gave qd={via_load.qd}, J^T F efforts gave {via_efforts.qd}"
     )
     assert np.abs(via_load.qd).max() > 1e-7, "the end-point force should have moved the arm"
+    for _ in range(2):  # a force taken away stops acting (and one held acts again), whatever Exudyn was last given
+        via_load.step(gravity_effort(via_load.q))
+        via_efforts.step(gravity_effort(via_efforts.q))
+        via_load.step(gravity_effort(via_load.q), f_ext_world=force)
+        via_efforts.step(gravity_effort(via_efforts.q) + jacobian(via_efforts.q).T @ force)
+    assert np.allclose(via_load.qd, via_efforts.qd, rtol=1e-6, atol=1e-12), (via_load.qd, via_efforts.qd)
 
 
 def test_gravity_compensating_efforts_hold_the_arm_still() -> None:

@@ -59,6 +59,16 @@ class CycleState:
         self.misses = self.misses or [0] * self.n
 
 
+def all_effort(n: int) -> Actions:
+    """Every one of ``n`` axes answered: the one tuple :func:`close_cycle` returns for it (the deadline monitor
+    knows the common case by its identity)."""
+    done = _ALL_EFFORT.get(n)
+    if done is None:
+        effort: Action = "effort"
+        done = _ALL_EFFORT[n] = (effort,) * n
+    return done
+
+
 def close_cycle(state: CycleState, arrived: Sequence[float | None], cmd_seqs: Sequence[int], q: tuple[float, ...],
                 qd: Sequence[float], params: CycleParams) -> Actions:
     """Close one period: set ``state.tau`` and ``state.cmd_seq``; return what each axis got.
@@ -74,10 +84,7 @@ def close_cycle(state: CycleState, arrived: Sequence[float | None], cmd_seqs: Se
             misses[i] = 0
         state.tau = tuple(a if a is not None and math.isfinite(a) else 0.0 for a in arrived)
         state.cmd_seq = min(cmd_seqs)
-        done = _ALL_EFFORT.get(n)
-        if done is None:
-            done = _ALL_EFFORT[n] = tuple("effort" for _ in range(n))
-        return done
+        return all_effort(n)
     tau = [0.0] * n
     actions: list[Action] = ["effort"] * n
     for i in range(n):

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from marble.messages import types as T
-from marble.services.plant.cycle import Action
+from marble.services.plant.cycle import Action, Actions, all_effort
 
 BIN_US = 5.0
 N_BINS = 20000  # 5 us bins up to 100 ms; later goes in the last bin
@@ -37,14 +37,24 @@ class DeadlineMonitor:
     _groups: np.ndarray = field(default_factory=lambda: np.zeros(N_BINS // GROUP, dtype=np.int64))
     _count: int = 0  # latencies in the histogram
     _top_bin: int = -1  # highest bin used
+    _all_effort: Actions = ()  # what close_cycle returns when every axis answered
 
     def __post_init__(self) -> None:
+        self._all_effort = all_effort(self.n_axes)
         self._recent = np.full(self.window, np.nan)
         for counts in (self.on_time, self.missed, self.late, self.brake):
             counts[:] = [0] * self.n_axes
 
     def count_cycle(self, actions: Sequence[Action], latency_us: float | None) -> None:
         """Account one period, closed with ``actions`` (per axis ``"effort"``, ``"reuse"`` or ``"brake"``)."""
+        if latency_us is not None and actions is self._all_effort:  # every effort came (the common case)
+            on_time = self.on_time
+            for i in range(self.n_axes):
+                on_time[i] += 1
+            self._recent[self.cycles % self.window] = latency_us
+            self._add(latency_us)
+            self.cycles += 1
+            return
         any_miss = False
         for i, action in enumerate(actions):
             if action == "effort":

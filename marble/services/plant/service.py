@@ -101,6 +101,7 @@ class EffortGather:
         self._lock = threading.Lock()
         self._all = threading.Event()
         self._seq = -1
+        self._owed = axes  # efforts still to come for the current state
         self.tau: list[float | None] = [None] * axes
         self.cmd_seq: list[int] = [-1] * axes
         self.last_arrival = 0.0
@@ -116,6 +117,7 @@ class EffortGather:
     def expect(self, seq: int) -> None:
         with self._lock:
             self._seq = seq
+            self._owed = self.axes
             self.tau = [None] * self.axes
             self._all.clear()
 
@@ -142,7 +144,8 @@ class EffortGather:
                 self.tau[e.axis] = e.tau
                 self.cmd_seq[e.axis] = e.cmd_seq
                 self.last_arrival = now
-                if all(t is not None for t in self.tau):
+                self._owed -= 1
+                if not self._owed:
                     self._all.set()
                     complete = True
             elif e.seq < self._seq:
