@@ -151,10 +151,21 @@ def report(sup: Supervisor, children: Children, wall_s: float) -> dict[str, obje
         "safe_stop_lowered": sup.safe_stop_lowered,
         "max_interface_force_n": m.max_interface_force,
         "commands_sent": sup.seq,
-        "realtime_factor": (dl.t_s / wall_s) if dl and wall_s > 0 else 0.0,
+        "realtime_factor": loop_speed(dl, m.deadline_first, wall_s),
         # each axis worker's last health figures: answered, refusals, limits hit, fades and the posture's account
         "axis_figures": {name: dict(f) for name, f in sorted(m.figures.items()) if name.startswith("axis")},
     }
+
+
+def loop_speed(last: T.DeadlineReport | None, first: T.DeadlineReport | None, wall_s: float) -> float:
+    """Simulated seconds per wall second of the loop itself: the plant's clock against the wall clock between its
+    first and last deadline reports (every 0.1 s of simulated time), so not the run's start-up and teardown (~0.5 s
+    of a short lockstep run); the whole run's wall time if the reports span less than a second."""
+    if last is None:
+        return 0.0
+    if first is not None and last.stamp_s - first.stamp_s >= 1.0:
+        return (last.t_s - first.t_s) / (last.stamp_s - first.stamp_s)
+    return last.t_s / wall_s if wall_s > 0 else 0.0
 
 
 def summary_text(r: dict[str, object]) -> str:

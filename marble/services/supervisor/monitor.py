@@ -62,6 +62,7 @@ class Monitor:
         self.state: T.PlantState | None = None
         self.invaders: T.Invaders | None = None
         self.deadline: T.DeadlineReport | None = None
+        self.deadline_first: T.DeadlineReport | None = None  # the first report of the plant's run (its clock's start)
         self.alive: dict[str, bool] = {}
         self.say_liveliness = False  # log each service's loss and return (compose mode: no watchdog says it)
         self.spoke: dict[str, float] = {}  # service -> monotonic time of its last health message (not stopping)
@@ -187,6 +188,9 @@ class Monitor:
     def on_deadline(self, sample: Sample) -> None:
         dl = self.boundary.decode(self._dl_dec, sample.key, sample.payload, sample.encoding)
         if dl is not None:
+            last = self.deadline
+            if self.deadline_first is None or (last is not None and dl.t_s < last.t_s):  # (a restarted plant)
+                self.deadline_first = dl
             self.deadline = dl
 
     def on_error(self, sample: Sample) -> None:
