@@ -130,6 +130,11 @@ def hill_efforts(points: Sequence[Sequence[float]], world_jacobian: Callable[[],
     lo, hi = (0, n) if axis is None else (axis, axis + 1)
     if not hills:
         return tau, phi, near
+    # A force F at p adds F . v_O_i + w_i . (p x F) to every column i below the link's ``columns``: linear in
+    # (F, p x F), so the forces are summed per such bound (``acc``: F and p x F, 6 floats) and every column reads
+    # the sums of the bounds above it once, at the end (~7x fewer multiplications for a 7-axis arm's efforts).
+    acc: list[list[float] | None] = [None] * (n + 1)
+    summed = False
     # the box around the chain's points holds every link's segment and the end-point: a hill whose enlarged range
     # does not reach the box reaches nothing (exactly: u <= 0 for every link), and costs no pass over the links
     x_lo, y_lo, z_lo = points[0][0], points[0][1], points[0][2]
@@ -169,11 +174,14 @@ def hill_efforts(points: Sequence[Sequence[float]], world_jacobian: Callable[[],
             phi += h * u * u * u
             s = 6.0 * h * u * u / rr
             fx, fy, fz = s * dx, s * dy, s * dz
-            if rows is None:
-                rows = world_jacobian()
-            _add_effort(tau, rows, lo, min(columns, hi), 1.0, (px, py, pz), (fx, fy, fz))
+            stop = columns if columns < hi else hi
+            if stop > lo:
+                _accumulate(acc, stop, px, py, pz, fx, fy, fz)
+                summed = True
             if lo <= extra < hi:
-                _add_effort(tau, rows, extra, extra + 1, t, (b[0], b[1], b[2]), (fx, fy, fz))
+                if rows is None:
+                    rows = world_jacobian()
+                _add_effort(tau, rows, extra, t, (b[0], b[1], b[2]), (fx, fy, fz))
             near.append((px, py, pz))
         if end_point_hill and links.table:  # the last link's hill net of the end-point's own (see the module's doc)
             x = points[-1]
@@ -182,20 +190,45 @@ def hill_efforts(points: Sequence[Sequence[float]], world_jacobian: Callable[[],
             if u > 0.0:
                 phi -= h * u * u * u
                 s = -6.0 * h * u * u / r2
-                if rows is None:
-                    rows = world_jacobian()
-                _add_effort(tau, rows, lo, hi, 1.0, (x[0], x[1], x[2]), (s * dx, s * dy, s * dz))
+                _accumulate(acc, hi, x[0], x[1], x[2], s * dx, s * dy, s * dz)
+                summed = True
+    if summed:
+        if rows is None:
+            rows = world_jacobian()
+        vx, vy, vz, wx, wy, wz = rows
+        fx = fy = fz = mx = my = mz = 0.0
+        for i in range(hi - 1, lo - 1, -1):  # the forces on links whose bound is above column i
+            sums = acc[i + 1]
+            if sums is not None:
+                fx, fy, fz = fx + sums[0], fy + sums[1], fz + sums[2]
+                mx, my, mz = mx + sums[3], my + sums[4], mz + sums[5]
+            tau[i] += fx * vx[i] + fy * vy[i] + fz * vz[i] + wx[i] * mx + wy[i] * my + wz[i] * mz
     return tau, phi, near
 
 
-def _add_effort(tau: list[float], rows: Sequence[Sequence[float]], first: int, stop: int, weight: float,
+def _accumulate(acc: list[list[float] | None], stop: int, px: float, py: float, pz: float, fx: float, fy: float,
+                fz: float) -> None:
+    """Add the force ``F`` at ``p`` (and its moment ``p x F`` about the world origin) to the columns below ``stop``."""
+    mx, my, mz = py * fz - pz * fy, pz * fx - px * fz, px * fy - py * fx
+    a = acc[stop]
+    if a is None:
+        acc[stop] = [fx, fy, fz, mx, my, mz]
+    else:
+        a[0] += fx
+        a[1] += fy
+        a[2] += fz
+        a[3] += mx
+        a[4] += my
+        a[5] += mz
+
+
+def _add_effort(tau: list[float], rows: Sequence[Sequence[float]], i: int, weight: float,
                 p: tuple[float, float, float], f: tuple[float, float, float]) -> None:
-    """``tau_i += weight * F . (v_O_i + w_i x p)`` for the columns ``first .. stop-1``."""
+    """``tau_i += weight * F . (v_O_i + w_i x p)``: one column."""
     fx, fy, fz = f
     mx, my, mz = p[1] * fz - p[2] * fy, p[2] * fx - p[0] * fz, p[0] * fy - p[1] * fx  # p x F
     vx, vy, vz, wx, wy, wz = rows
-    for i in range(first, stop):
-        tau[i] += weight * (fx * vx[i] + fy * vy[i] + fz * vz[i] + wx[i] * mx + wy[i] * my + wz[i] * mz)
+    tau[i] += weight * (fx * vx[i] + fy * vy[i] + fz * vz[i] + wx[i] * mx + wy[i] * my + wz[i] * mz)
 
 
 def link_hill_efforts(robot: Robot, q: Sequence[float] | np.ndarray, hills: Sequence[Hill],

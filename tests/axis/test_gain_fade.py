@@ -250,8 +250,9 @@ def test_a_re_command_that_steps_no_axis_effort_by_one_percent_comes_in_at_once_
 
 def test_every_axis_effort_from_one_pass_is_what_each_axis_own_step_gives_it():
     """What every axis judges a new command by (:func:`effort_change`) is each axis's own effort: a pose command
-    with a posture and an invader's hill on the links, fading in over another, on the Panda, moving. (And a
-    mix's tick, its commands on one pass, is the mix of their ticks.)"""
+    with a posture and an invader's hill on the links, fading in over another whose hill is elsewhere, on the
+    Panda, moving (the links' hills of the two enter as one pass, the older's negated). (And a mix's tick, its
+    commands on one pass, is the mix of their ticks.)"""
     r = robot.load("panda")
     q = tuple((np.array(default_q0(r.description)) + 0.1).tolist())
     qd = tuple(np.linspace(-0.4, 0.4, r.n).tolist())
@@ -259,27 +260,29 @@ def test_every_axis_effort_from_one_pass_is_what_each_axis_own_step_gives_it():
     elbow = r.joint_origins(np.array(q))[4]
     eye = np.eye(3)
 
-    def pose(seq: int, dx: float, k_p: float) -> T.ImpedanceCommand:
+    def pose(seq: int, dx: float, k_p: float, hill_h: float, hill_dy: float) -> T.ImpedanceCommand:
         m = lambda a: tuple(tuple(float(v) for v in row) for row in a)  # noqa: E731
         return T.ImpedanceCommand(
             seq=seq, stamp_s=0.0, ttl_s=1e9, x0=(float(x[0]) + dx, float(x[1]), float(x[2])),
             stiffness=m(eye * 300.0), damping=m(eye * 30.0), orientation=rotation.quaternion(m(rot)),
             rot_stiffness=m(eye * 10.0), rot_damping=m(eye * 0.5), posture=tuple(v + 0.05 for v in q),
             posture_stiffness=k_p, posture_damping=0.3,
-            fields=[T.Hill(centre=tuple(float(v) for v in elbow + np.array([0.0, 0.12, 0.0])), height=4.0,
+            fields=[T.Hill(centre=tuple(float(v) for v in elbow + np.array([0.0, hill_dy, 0.0])), height=hill_h,
                            range=0.1)])
 
     params = [AxisParams(axis=i, model="panda") for i in range(r.n)]
-    old, new = (compile_command(pose(1, 0.0, 10.0), 0.0, params[0]), compile_command(pose(2, 0.03, 20.0), 0.0,
-                                                                                    params[0]))
+    old, new = (compile_command(pose(1, 0.0, 10.0, 4.0, 0.12), 0.0, params[0]),
+                compile_command(pose(2, 0.03, 20.0, 2.5, 0.10), 0.0, params[0]))  # the invader moved
     mid = replace(fade_in(new, old), weight=0.3)
     assert effort_change(new, old, q, qd, 0.0, params[0]) > 0.001, "the two commands differ"
     for p in params:  # the mix's two commands on one pass of the kinematics: each on a pass of its own
         mixed = 0.3 * step(new, q, qd, 0.0, p).tau + 0.7 * step(old, q, qd, 0.0, p).tau
         assert math.isclose(step(mid, q, qd, 0.0, p).tau, mixed, rel_tol=1e-9, abs_tol=1e-12)
-    for a, b in ((mid, old), (new, mid)):
+    moved = compile_command(pose(3, 0.0, 10.0, 2.5, 0.10), 0.0, params[0])  # only the hill differs from old's
+    for a, b in ((mid, old), (new, mid), (moved, old), (replace(fade_in(moved, old), weight=0.3), old)):
         each = [step(a, q, qd, 0.0, p).tau - step(b, q, qd, 0.0, p).tau for p in params]
         largest = max(abs(d) / lim for d, lim in zip(each, r.effort_limit, strict=True))
+        assert largest > 1e-4
         for p in params:  # every axis computes the same
             assert math.isclose(effort_change(a, b, q, qd, 0.0, p), largest, rel_tol=1e-9, abs_tol=1e-12)
 

@@ -368,19 +368,44 @@ def effort_change(new: ActiveCommand, current: ActiveCommand, q: tuple[float, ..
     """How far ``new`` would step the efforts from ``current`` at ``(q, qd)``: the largest change over every axis,
     as a share of that axis's limit. Every axis computes it from every axis's effort (one pass of the whole arm),
     so from the same state every axis makes the same choice between fading ``new`` in and taking it at once
-    (:data:`FADE_MIN_STEP`): a fade mixes two passive impedances only if every axis mixes them alike."""
+    (:data:`FADE_MIN_STEP`): a fade mixes two passive impedances only if every axis mixes them alike.
+
+    The links' hills enter as one pass over the links of both commands' hills, ``current``'s with their heights
+    negated: a hill's efforts are linear in its height, so the pass gives the difference of the two commands'
+    link efforts at once (a Panda with a hill at the elbow: one pass of ~50 us instead of two)."""
     kin = params.kin
     x, v, w, cols, r = kin.columns(q, qd)
-    a = _efforts(new, q, qd, now_s, params, x, v, w, cols, r)
-    b = _efforts(current, q, qd, now_s, params, x, v, w, cols, r)
+    links = None
+    if params.whole_arm:  # (before the efforts: the posture's pass overwrites the work data the links read)
+        hills = _weighted_hills(new, 1.0, now_s) + _weighted_hills(current, -1.0, now_s)
+        if hills:
+            links = kin.link_hill_efforts(q, hills, None, after_tick=True)[0]
+    a = _efforts(new, q, qd, now_s, params, x, v, w, cols, r, links=False)
+    b = _efforts(current, q, qd, now_s, params, x, v, w, cols, r, links=False)
+    if links is not None:
+        a = [e + d for e, d in zip(a, links, strict=True)]
     return max(abs(e - f) / lim for e, f, lim in zip(a, b, kin.effort_limit, strict=True))
+
+
+def _weighted_hills(active: ActiveCommand, weight: float, now_s: float
+                   ) -> list[tuple[float, float, float, float, float]]:
+    """The hills whose link efforts :func:`_efforts` adds for ``active`` (its mix's too), each with its height times
+    its share of the effort and ``weight``."""
+    if now_s > active.expires_at_s:  # holding: damping only
+        return []
+    share = weight if active.previous is None else weight * active.weight
+    out = [(cx, cy, cz, share * h, r2) for cx, cy, cz, h, r2 in active.field.hills]
+    if active.previous is not None:
+        out += _weighted_hills(active.previous, weight * (1.0 - active.weight), now_s)
+    return out
 
 
 def _efforts(active: ActiveCommand, q: tuple[float, ...], qd: tuple[float, ...], now_s: float,
              params: AxisParams, x: scalar.Vec, v: scalar.Vec, w: scalar.Vec, cols: list[tuple[float, ...]],
-             r: rotation.M3 | None) -> list[float]:
+             r: rotation.M3 | None, links: bool = True) -> list[float]:
     """Every axis's effort for ``active`` (and while it fades in, the mix), what :func:`step` gives each axis less
-    gravity and before the limits, from the whole arm's pass ``x, v, w, cols, r`` (``ArmModel.columns``)."""
+    gravity and before the limits, from the whole arm's pass ``x, v, w, cols, r`` (``ArmModel.columns``); without
+    the links' hills if not ``links`` (:func:`effort_change` takes them in one pass)."""
     if now_s > active.expires_at_s:
         c = params.hold_damping_ns_per_m
         return [-c * (j[0] * v[0] + j[1] * v[1] + j[2] * v[2]) for j in cols]
@@ -391,14 +416,14 @@ def _efforts(active: ActiveCommand, q: tuple[float, ...], qd: tuple[float, ...],
     else:
         (mx, my, mz), _ = _moment(pose, r, w)  # type: ignore[arg-type]  # (a pose only on an arm that has r)
         tau = [j[0] * f[0] + j[1] * f[1] + j[2] * f[2] + j[3] * mx + j[4] * my + j[5] * mz for j in cols]
-    if params.whole_arm and active.field.hills:  # (before the posture: it reads the pass's work data)
+    if links and params.whole_arm and active.field.hills:  # (before the posture: it reads the pass's work data)
         hills, _ = kin.link_hill_efforts(q, active.field.hills, None, after_tick=True)
         tau = [a + b for a, b in zip(tau, hills, strict=True)]
     if pose is not None and (pose.posture is not None or pose.posture_damping):
         posture, _ = _posture_effort(active, pose, q, qd, kin)
         tau = [a + b for a, b in zip(tau, posture, strict=True)]
     if active.previous is not None:
-        old = _efforts(active.previous, q, qd, now_s, params, x, v, w, cols, r)
+        old = _efforts(active.previous, q, qd, now_s, params, x, v, w, cols, r, links)
         s = active.weight
         tau = [s * a + (1.0 - s) * b for a, b in zip(tau, old, strict=True)]
     return tau
