@@ -110,6 +110,7 @@ class _CallbackDeclared(_Declared):
 
 
 _thread_pinned = threading.local()
+_PUT = zenoh.SampleKind.PUT
 
 
 def _keep_thread_state() -> None:
@@ -135,7 +136,7 @@ class ZenohSubscription(_CallbackDeclared):
     def _on_sample(self, zs: zenoh.Sample) -> None:
         self._thread_id = threading.get_ident()
         _keep_thread_state()
-        if self.closed or zs.kind != zenoh.SampleKind.PUT:
+        if self.closed or zs.kind != _PUT:
             return
         att = zs.attachment
         sample = Sample(
