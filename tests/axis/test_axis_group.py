@@ -225,3 +225,48 @@ def test_while_states_flow_a_process_of_several_axes_takes_a_command_up_after_it
     assert taken and taken[0][1] == 3, f"taken up once all 3 efforts for state 2 went out, not before: {taken}"
     assert [w.active.seq for w in group.workers if w.active is not None] == [9, 9, 9]
     group.close()
+
+
+def test_the_axes_of_a_process_work_out_a_commands_energy_bound_and_effort_change_once_and_judge_it_alike(
+        monkeypatch):
+    """Axes that judge a command from the same state share its figures (its energy bound, how far it steps the
+    efforts): the group works each out once, where processes of their own work it out once each. Every axis still
+    takes it up or refuses it itself, with its own acknowledgement."""
+    import marble.services.axis as axis_service
+
+    calls = {"bound": 0, "change": 0}
+
+    def counted(name, f):
+        def wrapper(*args, **kwargs):
+            calls[name] += 1
+            return f(*args, **kwargs)
+        return wrapper
+
+    monkeypatch.setattr(axis_service, "speed_bound", counted("bound", axis_service.speed_bound))
+    monkeypatch.setattr(axis_service, "effort_change", counted("change", axis_service.effort_change))
+    inv = [T.Invader(id=1, position=(0.45, 0.1, 0.7), radius=0.05)]
+
+    def commands(bus) -> None:  # a state; command 7 taken while holding, a state, then command 8 re-aims the reach
+        pub = bus.publisher(keys.impedance(ROBOT))
+        bus.publisher(keys.state(ROBOT)).put(encode(arm_state(40, Q, QD)))
+        for seq, target in ((7, (0.6, 0.0, 0.7)), (8, (0.5, 0.2, 0.75))):
+            cmd, _ = reach_command(seq, time.time(), target, inv, np.array(Q), np.array(QD), PolicyParams())
+            pub.put(encode(cmd))
+            bus.publisher(keys.state(ROBOT)).put(encode(arm_state(40 + seq, Q, QD)))
+
+    _, group, plant, _ = _group_of_three()
+    commands(plant.bus)
+    assert calls == {"bound": 2, "change": 1}, f"each figure once per command for the 3 axes: {calls}"
+    assert [w.active.seq for w in group.workers if w.active is not None] == [8, 8, 8]
+    assert {plant.health[keys.health(ROBOT, f"axis{i}")].cmd_seq for i in range(3)} == {8}, "each acknowledged it"
+    fades = {w.active.previous is not None for w in group.workers}  # type: ignore[union-attr]
+    assert len(fades) == 1, "and every axis made the same choice between fading it in and taking it at once"
+    group.close()
+    calls.update(bound=0, change=0)
+    ref_net = MemoryNetwork()
+    workers = separate_workers(ref_net)
+    commands(Plant(ref_net).bus)
+    assert calls == {"bound": 6, "change": 3}, f"processes of their own: each axis its own: {calls}"
+    for worker, shell in workers:
+        worker.close()
+        shell.close()

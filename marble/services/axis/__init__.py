@@ -166,6 +166,29 @@ class _FaultInjector:
                 return
 
 
+Memo = dict[tuple[object, ...], float]  # one command's figures, by what they were worked out from (AxisWorker.accept)
+
+
+def _shared(memo: Memo | None, key: tuple[object, ...], work: Callable[[], float]) -> float:
+    """``work()``, or what it gave for the same ``key`` in ``memo`` already."""
+    if memo is None:
+        return work()
+    value = memo.get(key)
+    if value is None:
+        value = memo[key] = work()
+    return value
+
+
+def _mix(c: ActiveCommand | None) -> tuple[tuple[int, float], ...]:
+    """What a command in force is, for :data:`Memo`: its seq and share, and those of the commands it fades in
+    over."""
+    out = []
+    while c is not None:
+        out.append((c.seq, c.weight))
+        c = c.previous
+    return tuple(out)
+
+
 class _Slack:
     """When a command is taken up while states flow: right after the efforts for a state went out (the module's
     docstring says why). The state's thread calls :meth:`answered`; the command's thread calls :meth:`wait`."""
@@ -258,10 +281,12 @@ class AxisWorker:
         axis's error key)."""
         return self.shell.boundary.decode(self._commands, sample.key, sample.payload, sample.encoding)
 
-    def accept(self, cmd: T.ImpedanceCommand, key: str) -> None:
+    def accept(self, cmd: T.ImpedanceCommand, key: str, memo: Memo | None = None) -> None:
         """Judge a decoded and validated command (:meth:`decode_command`) for this axis: its age, its energy bound
         from the last state and its damping at this period; take it up (fading in) and acknowledge it, or refuse it
-        (reported, the command in force stays)."""
+        (reported, the command in force stays). ``memo``: what axes of one process that judge ``cmd`` in turn
+        share of the arithmetic (an :class:`AxisGroup`'s, one per command): a figure another axis worked out from
+        the same inputs (the same state, the same commands in force) is read, not worked out again."""
         age = time.time() - cmd.stamp_s
         if age > cmd.ttl_s + STALE_AFTER_TTL_S:
             self.stale += 1
@@ -271,9 +296,9 @@ class AxisWorker:
             return
         active = compile_command(cmd, time.monotonic(), self.params)  # a re-sent seq refreshes its time-to-live
         state = self._state
-        if state is not None and not self._within_speed_limit(cmd, active, state):
+        if state is not None and not self._within_speed_limit(cmd, active, state, memo):
             return
-        if state is not None and self._period_s > 0.0 and not self._damping_fits(cmd, active, state):
+        if state is not None and self._period_s > 0.0 and not self._damping_fits(cmd, active, state, memo):
             return
         self._unchecked = cmd if state is None else None
         self._undamped = cmd if self._period_s <= 0.0 else None
@@ -281,9 +306,12 @@ class AxisWorker:
         # the target or a hill a little changes the effort a little: at once; so does one taken while holding)
         # (every axis judges it from every axis's effort, so from the same state all make the same choice)
         current = None if self.holding else self.active
-        if (current is not None and state is not None and current.seq != active.seq
-                and effort_change(active, current, state.q, state.qd, time.monotonic(), self.params) < FADE_MIN_STEP):
-            current = None
+        if current is not None and state is not None and current.seq != active.seq:
+            in_force, st = current, state
+            change = _shared(memo, ("change", st.seq, _mix(in_force)), lambda: effort_change(
+                active, in_force, st.q, st.qd, time.monotonic(), self.params))
+            if change < FADE_MIN_STEP:
+                current = None
         if drops_oldest(active, current):
             self.fade_dropped += 1  # the oldest of the mix goes at once: its share of the effort steps
             self.fade_dropped_share = max(self.fade_dropped_share, oldest_share(current))  # type: ignore[arg-type]
@@ -293,13 +321,14 @@ class AxisWorker:
         if not self.shell.stop.is_set():
             self.shell.publish_health("ok", f"command {cmd.seq} accepted: in force", self.status()[2])
 
-    def _within_speed_limit(self, cmd: T.ImpedanceCommand, active: ActiveCommand, state: T.PlantState) -> bool:
+    def _within_speed_limit(self, cmd: T.ImpedanceCommand, active: ActiveCommand, state: T.PlantState,
+                            memo: Memo | None = None) -> bool:
         """The energy bound of ``cmd`` from ``state``; refuse (report, keep the command in force) above the limit,
         unless ``cmd`` lowers the ceiling: a command whose bound is no higher than that of what is in force now
         (holding: the kinetic energy alone) makes nothing faster, so a stop is never refused because the arm is
         already too fast."""
-        bound = speed_bound(active.field, state.q, state.qd, self.kin, self._m_min,
-                            pose_potential(active.pose, state.q, self.kin))
+        bound = _shared(memo, ("bound", state.seq), lambda: speed_bound(
+            active.field, state.q, state.qd, self.kin, self._m_min, pose_potential(active.pose, state.q, self.kin)))
         try:
             check_speed_bound(cmd, bound, self.config.envelope)
         except Rejected as exc:
@@ -311,7 +340,8 @@ class AxisWorker:
             return False
         return True
 
-    def _damping_fits(self, cmd: T.ImpedanceCommand, active: ActiveCommand, state: T.PlantState) -> bool:
+    def _damping_fits(self, cmd: T.ImpedanceCommand, active: ActiveCommand, state: T.PlantState,
+                      memo: Memo | None = None) -> bool:
         """Refuse (report, keep the command in force) a command whose damping is too stiff for the plant's period
         at this pose (:func:`marble.messages.validate.check_sampled_damping`). A translational damping alone is
         judged first against the lightest end-point mass anywhere (a bound of its rate, in plain floats): only a
@@ -324,7 +354,8 @@ class AxisWorker:
         if rot is None and not posture and math.sqrt(sum(v * v for v in b)) / self._m_min * h <= MAX_SAMPLED_DAMPING:
             return True
         try:
-            check_sampled_damping(cmd, self.kin.damping_rate(state.q, b, rot, posture), h)
+            check_sampled_damping(cmd, _shared(memo, ("rate", state.seq), lambda: self.kin.damping_rate(
+                state.q, b, rot, posture)), h)
         except Rejected as exc:
             self.too_stiff += 1
             self.shell.boundary.reject(self._cmd_key, str(exc), cmd.seq)
@@ -500,8 +531,9 @@ class AxisGroup:
         cmd = self.workers[0].decode_command(sample)
         if cmd is None:
             return
+        memo: Memo = {}  # the axes judge it from the same state: each figure once
         for worker in self.workers:
-            worker.accept(cmd, sample.key)
+            worker.accept(cmd, sample.key, memo)
 
     def announce(self) -> None:
         """Every axis's token and ready line (``axis<i> ready ...``): ready once all G have said so."""
