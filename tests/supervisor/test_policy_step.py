@@ -293,6 +293,25 @@ def test_with_states_every_10_ms_a_command_goes_out_every_20_ms_of_simulated_tim
     assert np.allclose(gaps, 0.02, atol=1e-6), f"gaps between commands: {sorted(set(np.round(gaps, 4)))}"
 
 
+def test_a_slow_start_of_more_axis_processes_than_cores_says_how_to_group_them():
+    """The Panda's seven axis processes saturate two cores (91 % misses at 1 kHz); as 4 + 3 they held 1 kHz there.
+    A slow start says so, with the G that fits; an arm of at most two processes a core, or grouped, gets none."""
+    from marble.services.supervisor.step import crowded_hint, slow_start
+
+    hint = crowded_hint(7, 1, 2)
+    assert "--axes-per-worker 4" in hint and "7 processes on 2 cores" in hint, hint
+    assert crowded_hint(6, 1, 2) == "; its 6 axes run in 6 processes on 2 cores: --axes-per-worker 3 serves 3 axes " \
+                                    "a process"
+    assert crowded_hint(3, 1, 2) == "", "the paper's arm's three processes hold 1 kHz on two cores"
+    assert crowded_hint(7, 1, 4) == "" and crowded_hint(7, 4, 2) == "" and crowded_hint(7, 1, None) == ""
+    said = slow_start(0.2, 5000, 1000.0, floor_miss=None, crowded=hint)
+    assert said is not None and said.endswith(hint) and "marble doctor" in said, said
+    said = slow_start(0.05, 5000, 1000.0, floor_miss=0.001, crowded=hint)
+    assert said is not None and said.endswith(hint), said
+    p = step_params(SupervisorConfig(scenario="free", spawn=False, policy=PolicyParams(model="panda")))
+    assert p.crowded == "", "not spawning (compose, several hosts): where the axes run is not known here"
+
+
 def test_the_loops_first_seconds_far_above_the_machines_floor_are_said_once():
     from marble.services.supervisor.step import START_CYCLES, slow_start
 

@@ -68,6 +68,7 @@ class StepParams:
     envelope: Envelope
     envelope_speed_margin: float  # own commands are refused above this fraction of the speed limit
     floor_miss: float | None = None  # the least miss rate this machine allows at the rate (marble doctor), if measured
+    crowded: str = ""  # what a slow start adds when the arm's axis processes outnumber the cores (crowded_hint)
     stale_state_s: float = STALE_STATE_S  # a state observed this long after its stamp is not commanded from
     speed_envelope: Envelope = field(init=False)  # the envelope with that stricter speed limit
 
@@ -167,27 +168,40 @@ SLOW_FACTOR = 10.0  # ... and found slow at this many times the machine's floor
 SLOW_MISS = 0.01  # ... or, with no floor measured, above this miss rate
 
 
-def slow_start(miss_rate: float, cycles: int, rate_hz: float, floor_miss: float | None) -> str | None:
+def slow_start(miss_rate: float, cycles: int, rate_hz: float, floor_miss: float | None,
+               crowded: str = "") -> str | None:
     """What to say when the loop's first seconds miss far more deadlines than the machine allows (or than 1 %
-    when that was not measured), or None."""
+    when that was not measured), or None. ``crowded``: :func:`crowded_hint`'s advice, if any."""
     if floor_miss is None:
         if miss_rate <= SLOW_MISS:
             return None
         return (f"the loop missed {100 * miss_rate:.2f} % of its first {cycles} cycles at {rate_hz:g} Hz: this machine "
                 "may not hold the rate (marble doctor says which it holds; marble up --rate auto picks it; "
-                "--clock lockstep runs at any speed)")
+                f"--clock lockstep runs at any speed){crowded}")
     if miss_rate <= max(SLOW_FACTOR * floor_miss, SLOW_MISS):
         return None
     return (f"the loop missed {100 * miss_rate:.2f} % of its first {cycles} cycles at {rate_hz:g} Hz, "
             f"{miss_rate / max(floor_miss, 1e-6):.0f}x this machine's floor ({100 * floor_miss:.3f} % when measured): "
-            "the machine is busier now, or the rate too high for it (marble doctor; --rate auto)")
+            f"the machine is busier now, or the rate too high for it (marble doctor; --rate auto){crowded}")
+
+
+def crowded_hint(axes: int, axes_per_worker: int, cores: int | None) -> str:
+    """Advice for a slow start when one process per axis gives more than two axis processes a core (measured on
+    two cores: the paper's arm's three held 1 kHz, the Panda's seven saturated them and grouped as 4 + 3 held it),
+    else ""."""
+    if axes_per_worker != 1 or not cores or axes <= 2 * cores:
+        return ""
+    g = -(-axes // cores)
+    return (f"; its {axes} axes run in {axes} processes on {cores} cores: --axes-per-worker {g} serves {g} axes a "
+            "process")
 
 
 def _check_start(s: SupervisorState, dl: T.DeadlineReport | None, p: StepParams, events: list[str]) -> None:
     if s.judged_start or dl is None or dl.cycles < START_CYCLES or dl.clock != "realtime":
         return
     s.judged_start = True
-    if (warning := slow_start(dl.cycles_missed / dl.cycles, dl.cycles, dl.rate_hz, p.floor_miss)) is not None:
+    if (warning := slow_start(dl.cycles_missed / dl.cycles, dl.cycles, dl.rate_hz, p.floor_miss,
+                              p.crowded)) is not None:
         events.append(warning)
 
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -88,6 +89,8 @@ def step_params(config: SupervisorConfig) -> step.StepParams:
         envelope=config.envelope,
         envelope_speed_margin=config.envelope_speed_margin,
         floor_miss=config.floor_miss,
+        crowded=step.crowded_hint(config.policy.kin.n, config.axes_per_worker, len(os.sched_getaffinity(0)))
+        if config.spawn else "",  # (the axes run here: marble up spawns them)
     )
 
 
