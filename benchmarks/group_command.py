@@ -84,7 +84,7 @@ def per_command_us(model: str, axes: int, in_one: bool, repeat: int) -> float:
             if commands:
                 c = scene.command(i)
                 for g in groups:
-                    g.workers[0].take_command(c) if len(g.workers) == 1 else g.on_command(c)
+                    g.on_command(c)
             s = scene.state()
             for g in groups:
                 g.on_state(s)

@@ -47,24 +47,21 @@ class DeadlineMonitor:
 
     def count_cycle(self, actions: Sequence[Action], latency_us: float | None) -> None:
         """Account one period, closed with ``actions`` (per axis ``"effort"``, ``"reuse"`` or ``"brake"``)."""
-        if latency_us is not None and actions is self._all_effort:  # every effort came (the common case)
+        if actions is self._all_effort:  # every effort came (the common case): no per-axis test
             on_time = self.on_time
             for i in range(self.n_axes):
                 on_time[i] += 1
-            self._recent[self.cycles % self.window] = latency_us
-            self._add(latency_us)
-            self.cycles += 1
-            return
-        any_miss = False
-        for i, action in enumerate(actions):
-            if action == "effort":
-                self.on_time[i] += 1
-                continue
-            any_miss = True
-            self.missed[i] += 1
-            if action == "brake":
-                self.brake[i] += 1
-        self.cycles_missed += any_miss
+        else:
+            any_miss = False
+            for i, action in enumerate(actions):
+                if action == "effort":
+                    self.on_time[i] += 1
+                    continue
+                any_miss = True
+                self.missed[i] += 1
+                if action == "brake":
+                    self.brake[i] += 1
+            self.cycles_missed += any_miss
         self._recent[self.cycles % self.window] = latency_us if latency_us is not None else np.nan
         if latency_us is not None:
             self._add(latency_us)
